@@ -31,7 +31,8 @@ def main(argv=None) -> None:
     parser.add_argument("--fixations", type=int, default=6)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--scene", default=str(ROOT / "scenes" / "lab.toml"))
-    parser.add_argument("--step-deg", type=float, default=1.0, help="step past the border (deg)")
+    parser.add_argument("--step-deg", type=float, default=None,
+                        help="step past the border (deg); default the mode's (1 deg paper, 10.7 deg full grid)")
     parser.add_argument("--per-fixation", action="store_true", help="also print a row per fixation")
     args = parser.parse_args(argv)
     scene = load_scene(args.scene)
@@ -44,8 +45,9 @@ def main(argv=None) -> None:
         for seed in args.seeds:
             world = VirtualHead(scene, seed=seed)
             t0 = time.perf_counter()
-            run = reconstruct(world.device, calibration, fixations=args.fixations, mode=mode,
-                              step=math.radians(args.step_deg), progress=False)
+            step = None if args.step_deg is None else math.radians(args.step_deg)
+            run = reconstruct(world.device, calibration, fixations=args.fixations, mode=mode, step=step,
+                              progress=False)
             seconds = time.perf_counter() - t0
             e = evaluate.depth_errors(run.map, world.truth)
             cov = evaluate.coverage(run.map, world.truth)

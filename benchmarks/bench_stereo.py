@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_stereo.py [--repeats N]
+    python benchmarks/bench_stereo.py [--repeats N] [--no-lab]
 
 Prints two tables.
 
@@ -10,14 +10,17 @@ Prints two tables.
    40..70 px, prior from a 10 x 10 grid rounded to 8 px, ``half_width=6``) and
    for Middlebury 2014 Motorcycle (500 x 741, shipped with scikit-image, same
    kind of prior, ``half_width`` 15, the default of
-   ``vsrlib.realdata.compare_on_motorcycle``, and 12), both backends of
-   ``match_seeded`` (numpy reference, OpenCV StereoSGBM per constant-prior
-   rectangle) against full-range StereoSGBM: the median wall-clock and process
-   CPU seconds over the repeats, bad-2.0 (missing pixels count as bad),
-   density and matching-cost evaluations.  Within each repeat the methods run
-   in turn, so that other load on the machine hits them alike.  CPU seconds are
-   less disturbed by that load; SGBM may run on several OpenCV threads, so its
-   CPU time can exceed its wall time.
+   ``vsrlib.realdata.compare_on_motorcycle``), both backends of
+   ``match_seeded`` (the default, OpenCV StereoSGBM per constant-prior
+   rectangle with the lattice evidence test, and the numpy reference) against
+   full-range StereoSGBM: the median wall-clock and process CPU seconds over
+   the repeats, the wall time relative to SGBM's (the ratio of medians, and
+   the median of the per-repeat ratios), bad-2.0 (missing pixels count as
+   bad), density and matching-cost evaluations.  Within each repeat the
+   methods run in turn, in an order rotated from repeat to repeat, so that
+   other load on the machine hits them alike.  All three run single-threaded
+   (StereoSGBM's default mode has no parallel loop), so CPU time is close to
+   wall time and less disturbed by other load.
 2. The whole of step 3 on the lab scene (``vsrlib.stereo.estimate_local_surface``
    in paper mode after a quick calibration and the fixation of Section 6.3):
    frames grabbed, wall-clock seconds, and the patch's valid fraction.
@@ -37,7 +40,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vsrlib.matching import BACKENDS, match_seeded  # noqa: E402
+from vsrlib.matching import match_seeded  # noqa: E402
 from vsrlib.realdata import (bad_pixel_rate, coarse_prior_from_truth,  # noqa: E402
                              density, load_motorcycle, sgbm_full_range)
 
@@ -85,28 +88,36 @@ def scene_rows(scene, left, right, truth, half_widths, repeats):
     num_disparities = 16 * int(np.ceil((known.max() + 1) / 16))
     runs = {}
     for half_width in half_widths:
-        for backend in BACKENDS:
+        for backend in ("opencv", "numpy"):
             runs[f"seeded {backend} h={half_width} ({2 * half_width + 1} labels)"] = (
                 lambda half_width=half_width, backend=backend: match_seeded(
                     left, right, prior, half_width=half_width, backend=backend))
-    runs[f"sgbm full ({num_disparities} labels)"] = lambda: sgbm_full_range(
-        left, right, num_disparities=num_disparities)
+        # with the sub-pixel refinement the lab pipeline adds (vsrlib.stereo.REFINE_WINDOW_PX)
+        runs[f"seeded opencv h={half_width} + refine_window=9"] = (
+            lambda half_width=half_width: match_seeded(left, right, prior, half_width=half_width,
+                                                       refine_window=9))
+    sgbm = f"sgbm full ({num_disparities} labels)"
+    runs[sgbm] = lambda: sgbm_full_range(left, right, num_disparities=num_disparities)
+    names = list(runs)
     wall = {name: [] for name in runs}
     cpu = {name: [] for name in runs}
     outputs = {}
-    for _ in range(repeats):
-        for name, run in runs.items():
+    for repeat in range(repeats):
+        for name in names[repeat % len(names):] + names[:repeat % len(names)]:
             start_wall, start_cpu = time.perf_counter(), time.process_time()
-            outputs[name] = run()
+            outputs[name] = runs[name]()
             wall[name].append(time.perf_counter() - start_wall)
             cpu[name].append(time.process_time() - start_cpu)
     rows = []
-    for name, out in outputs.items():
+    for name in names:
+        out = outputs[name]
         disparity = out if isinstance(out, np.ndarray) else out.disparity
         evaluations = left.size * num_disparities if isinstance(out, np.ndarray) else out.evaluations
         rows.append({"scene": scene, "method": name, "bad2": bad_pixel_rate(disparity, truth),
                      "density": density(disparity, truth), "evaluations": evaluations,
-                     "seconds": float(np.median(wall[name])), "cpu_seconds": float(np.median(cpu[name]))})
+                     "seconds": float(np.median(wall[name])), "cpu_seconds": float(np.median(cpu[name])),
+                     "vs_sgbm": float(np.median(wall[name]) / np.median(wall[sgbm])),
+                     "vs_sgbm_paired": float(np.median(np.array(wall[name]) / np.array(wall[sgbm])))})
     return rows
 
 
@@ -121,18 +132,20 @@ def lab_rows(repeats):
     world = VirtualHead(load_scene(Path(__file__).resolve().parents[1] / "scenes" / "lab.toml"), seed=0)
     record = fixation.fixate(world.device, "left_centre", calibration)
     rows = []
-    for mode in ("paper", "frontal"):
+    for mode, backend in (("paper", "opencv"), ("paper", "numpy"), ("frontal", "opencv")):
         wall, cpu, frames, valid = [], [], [], []
         for _ in range(repeats):
             world.device.set_state(record.final_state)
             start_wall, start_cpu = time.perf_counter(), time.process_time()
             ls = stereo.estimate_local_surface(world.device, calibration,
-                                               fixation_point_home=record.fixation_point_home, mode=mode)
+                                               fixation_point_home=record.fixation_point_home, mode=mode,
+                                               backend=backend)
             wall.append(time.perf_counter() - start_wall)
             cpu.append(time.process_time() - start_cpu)
             frames.append(ls.frames)
             valid.append(ls.valid_fraction)
-        rows.append({"step": f"estimate_local_surface mode={mode} (lab, 512x512)", "frames": int(np.median(frames)),
+        rows.append({"step": f"estimate_local_surface mode={mode} backend={backend} (lab, 512x512)",
+                     "frames": int(np.median(frames)),
                      "valid_fraction": float(np.median(valid)), "seconds": float(np.median(wall)),
                      "cpu_seconds": float(np.median(cpu))})
     return rows
@@ -140,15 +153,18 @@ def lab_rows(repeats):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--no-lab", action="store_true", help="skip the lab-scene table (it calibrates first)")
     args = parser.parse_args(argv)
 
     rows = scene_rows("synthetic 512x512", *synthetic_slanted_pair(), [6], args.repeats)
-    rows += scene_rows("Motorcycle 500x741", *load_motorcycle(), [15, 12], args.repeats)
+    rows += scene_rows("Motorcycle 500x741", *load_motorcycle(), [15], args.repeats)
     print(f"cores: {os.cpu_count()}, OpenCV threads: {cv2.getNumThreads()}, "
           f"numpy {np.__version__}, OpenCV {cv2.__version__}, repeats: {args.repeats} "
           "(medians)")
     print(pd.DataFrame(rows).to_string(index=False, float_format=lambda v: f"{v:.4f}"))
+    if args.no_lab:
+        return
     print()
     print(pd.DataFrame(lab_rows(max(1, min(args.repeats, 3)))).to_string(
         index=False, float_format=lambda v: f"{v:.4f}"))

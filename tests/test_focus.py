@@ -218,3 +218,19 @@ def test_focus_grid_refuses_bad_input(exact_calibration):
     with pytest.raises(TypeError, match="integer focus steps"):
         focus.focus_grid(device, "left", exact_calibration, steps=[0.5, 500, 900])
     assert device.frames_grabbed == 0
+
+
+def test_grid_cell_values_equal_the_criteria_on_each_crop():
+    rng = np.random.default_rng(11)
+    frame = np.clip(rng.normal(120, 30, (512, 512)), 0, 255).astype(np.uint8)
+    cells = focus.grid_windows((10, 10))
+    values, snr = focus._cell_values(frame, cells, (10, 10), focus.tenengrad)
+    for k in (0, 37, 99):
+        r, c, h, w = cells[k]
+        crop = frame[r:r + h, c:c + w]
+        assert values.flat[k] == pytest.approx(focus.tenengrad(crop), rel=1e-10)
+        assert snr.flat[k] == pytest.approx(focus.texture_snr(crop), rel=1e-9)
+    # any other criterion is evaluated on the crops themselves
+    other, _ = focus._cell_values(frame, cells, (10, 10), focus.variance)
+    r, c, h, w = cells[5]
+    assert other.flat[5] == pytest.approx(focus.variance(frame[r:r + h, c:c + w]))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from vsrlib.matching import (MatchResult, depth_to_disparity, disparity_to_points,
-                             match_seeded)
+                             match_seeded, refine_disparity)
 from vsrlib.realdata import (bad_pixel_rate, coarse_prior_from_truth,
                              compare_on_motorcycle, density)
 
@@ -79,11 +79,13 @@ def interior(shape, *, border=16, left_border=80):
 # accuracy
 
 
-def test_slanted_plane_recovered_from_coarse_prior(slanted_plane):
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_slanted_plane_recovered_from_coarse_prior(slanted_plane, backend):
     left, right, truth = slanted_plane
     prior = cell_prior(truth)
     assert np.abs(prior - truth).max() <= 5.5  # the prior is coarse, not the answer
-    result = match_seeded(left, right, prior)
+    result = match_seeded(left, right, prior, backend=backend)
+    assert result.backend == backend
     assert isinstance(result, MatchResult)
     assert result.disparity.shape == truth.shape and result.disparity.dtype == np.float32
     keep = interior(truth.shape)
@@ -95,7 +97,8 @@ def test_slanted_plane_recovered_from_coarse_prior(slanted_plane):
     assert np.all(np.isnan(result.cost[~result.valid]))
 
 
-def test_cylinder_in_front_of_plane():
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_cylinder_in_front_of_plane(backend):
     height, width = 200, 320
     rng = np.random.default_rng(7)
     cols = np.arange(width, dtype=np.float64)
@@ -107,7 +110,7 @@ def test_cylinder_in_front_of_plane():
     truth = np.broadcast_to(row_truth, (height, width)).copy()
     left, right = render_pair(truth, rng)
     prior = cell_prior(truth)
-    result = match_seeded(left, right, prior, half_width=8)
+    result = match_seeded(left, right, prior, half_width=8, backend=backend)
     # The surface of the cylinder, where the coarse prior's window held the truth.
     surface = np.zeros(truth.shape, dtype=bool)
     surface[12:-12, :] = np.abs(x) < 0.9
@@ -144,7 +147,7 @@ def test_smoothness_compares_absolute_disparities_across_seed_cells():
     left[:, :true_d] = texture[:, width - true_d:]
     prior = np.where(np.arange(width)[None, :] < boundary, 32.0, 40.0) * np.ones((height, 1))
     result = match_seeded(left, right, prior, max_cost_ratio=None, uniqueness=0.0,
-                          lr_tolerance=100.0, subpixel=False)
+                          lr_tolerance=100.0, subpixel=False, backend="numpy")
     textured_side = result.disparity[8:-8, 45:55]
     np.testing.assert_array_equal(textured_side, true_d)
     flat_side = result.disparity[8:-8, boundary:boundary + 40]
@@ -224,7 +227,7 @@ def test_search_windows_and_evaluation_count(slanted_plane):
     prior[10:20, 0:5] = 40.0      # empty window: right pixel would be off-image
     mask = np.ones((height, width), dtype=bool)
     mask[100:130, 100:180] = False
-    result = match_seeded(left, right, prior, half_width=half_width, mask=mask)
+    result = match_seeded(left, right, prior, half_width=half_width, mask=mask, backend="numpy")
 
     cols = np.arange(width)[None, :] * np.ones((height, 1), dtype=int)
     rounded = np.rint(np.nan_to_num(prior, nan=0.0)).astype(int)
@@ -245,11 +248,12 @@ def test_search_windows_and_evaluation_count(slanted_plane):
     assert np.all(d <= result.searched_max[valid])
 
 
-def test_wrong_prior_mostly_invalid(slanted_plane):
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_wrong_prior_mostly_invalid(slanted_plane, backend):
     left, right, truth = slanted_plane
     for offset in (+25.0, -25.0):
         prior = cell_prior(truth) + offset
-        result = match_seeded(left, right, prior)
+        result = match_seeded(left, right, prior, backend=backend)
         assert result.valid.mean() < 0.10, offset
         if result.valid.any():
             # Whatever survives is no more often confidently wrong than right.
@@ -257,13 +261,14 @@ def test_wrong_prior_mostly_invalid(slanted_plane):
             assert np.mean(error > 2.0) <= 1.0
 
 
-def test_frontal_prior_recovers_only_surfaces_near_its_depth():
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_frontal_prior_recovers_only_surfaces_near_its_depth(backend):
     # Figure 11 of the paper: a frontal-surface prior (one disparity for the
     # whole image) gives reliable disparities only near that depth.
     height, width = 192, 320
     truth = np.where(np.arange(width)[None, :] < 160, 40.0, 64.0) * np.ones((height, 1))
     left, right = render_pair(truth, np.random.default_rng(5))
-    result = match_seeded(left, right, np.full(truth.shape, 42.0))
+    result = match_seeded(left, right, np.full(truth.shape, 42.0), backend=backend)
     near = np.zeros(truth.shape, dtype=bool)
     near[16:-16, 60:150] = True
     far = np.zeros(truth.shape, dtype=bool)
@@ -387,10 +392,11 @@ def test_bad_pixel_rate_and_density_by_hand():
 
 
 def test_motorcycle_seeded_no_worse_than_full_range_sgbm():
-    # The issue's question at full size (about 1.5 s): with the coarse prior both
+    # The issue's question at full size (about 2 s): with the coarse prior both
     # seeded backends' bad-2.0 are no worse than full-range SGBM's (measured
-    # numpy 0.183, opencv 0.175, SGBM 0.183 at half_width 15; 0.01 of slack for
-    # library changes).  Their times are compared in benchmarks/bench_stereo.py.
+    # numpy 0.183, opencv 0.181 with its lattice evidence test, SGBM 0.184 at
+    # half_width 15; 0.01 of slack for library changes).  Their times are
+    # compared in benchmarks/bench_stereo.py (speed belongs in benchmarks).
     table = compare_on_motorcycle().set_index("method")
     assert table.attrs["image_shape"] == (500, 741)
     assert list(table.index) == ["seeded_numpy", "seeded_opencv", "sgbm_full"]
@@ -459,9 +465,30 @@ def test_opencv_backend_accepts_only_its_windows(slanted_plane):
     assert np.median(error) < 0.25 and np.mean(error > 1.0) < 0.02
 
 
+def test_opencv_evidence_test_rejects_a_wrong_prior_and_keeps_a_right_one(slanted_plane):
+    # Seeded 20 px off, no window holds the truth.  StereoSGBM alone strings
+    # chance agreements into confident disparities; the evidence test on its
+    # lattice rejects them, and keeps nearly all of a right prior's matches.
+    left, right, truth = slanted_plane
+    keep = interior(truth.shape)
+    wrong = cell_prior(truth) + 20.0
+    without = match_seeded(left, right, wrong, backend="opencv", max_cost_ratio=None)
+    error = np.abs(without.disparity - truth)[without.valid]
+    assert without.valid.mean() > 0.3 and np.mean(error > 2.0) > 0.9  # what (iii) is for
+    with_test = match_seeded(left, right, wrong, backend="opencv")
+    assert with_test.valid.mean() < 0.03
+    assert not (with_test.valid & ~without.valid).any()  # it only removes pixels
+    right_prior = match_seeded(left, right, cell_prior(truth), backend="opencv")
+    right_without = match_seeded(left, right, cell_prior(truth), backend="opencv", max_cost_ratio=None)
+    assert right_prior.valid[keep].mean() > 0.98 * right_without.valid[keep].mean()
+    # A stride-1 lattice is the per-pixel test; it decides the same way.
+    per_pixel = match_seeded(left, right, wrong, backend="opencv", evidence_stride=1)
+    assert per_pixel.valid.mean() < 0.03
+
+
 def test_numpy_backend_reports_its_evaluated_windows(slanted_plane):
     left, right, truth = slanted_plane
-    result = match_seeded(left, right, cell_prior(truth))
+    result = match_seeded(left, right, cell_prior(truth), backend="numpy")
     assert result.backend == "numpy"
     np.testing.assert_array_equal(result.computed_min, result.searched_min)
     np.testing.assert_array_equal(result.computed_max, result.searched_max)
@@ -476,5 +503,55 @@ def test_backend_errors():
         match_seeded(image, image, prior, backend="opencv", sgbm_block_size=4)
     with pytest.raises(ValueError, match="sgbm_margin must be an integer"):
         match_seeded(image, image, prior, backend="opencv", sgbm_margin=-1)
+    with pytest.raises(ValueError, match="evidence_stride must be an integer 1..16"):
+        match_seeded(image, image, prior, backend="opencv", evidence_stride=0)
+    with pytest.raises(ValueError, match="max_cost_ratio must be > 0 or None"):
+        match_seeded(image, image, prior, backend="opencv", max_cost_ratio=0.0)
+    with pytest.raises(ValueError, match="evidence_window must be an odd integer"):
+        match_seeded(image, image, prior, backend="opencv", evidence_window=60)
     with pytest.raises(ValueError, match="same shape"):
         match_seeded(image, np.zeros((20, 31), np.uint8), prior, backend="opencv")
+
+
+# --------------------------------------------------------------------------
+# sub-pixel refinement
+
+
+@pytest.mark.parametrize("backend", ["numpy", "opencv"])
+def test_refinement_removes_the_pixel_locking_bias(backend):
+    # a frontal plane between whole pixels: a parabola through whole-pixel costs locks
+    # onto whole pixels (the wall and the box front of the lab are frontal)
+    truth = np.full((160, 256), 50.3)
+    left, right = render_pair(truth, np.random.default_rng(7))
+    prior = np.full(truth.shape, 48.0)
+    plain = match_seeded(left, right, prior, backend=backend)
+    refined = match_seeded(left, right, prior, backend=backend, refine_window=9)
+    inner = interior(truth.shape) & plain.valid & refined.valid
+    assert inner.mean() > 0.4
+    err_plain = np.abs(plain.disparity - truth)[inner]
+    err_refined = np.abs(refined.disparity - truth)[inner]
+    assert np.mean(err_plain) > 0.1                         # the bias is there to remove
+    assert np.mean(err_refined) < 0.5 * np.mean(err_plain)
+    assert np.mean(err_refined) < 0.07                      # px
+    # the refinement keeps validity and never leaves the searched windows
+    np.testing.assert_array_equal(plain.valid, refined.valid)
+    ok = refined.valid
+    assert np.all(refined.disparity[ok] >= refined.searched_min[ok])
+    assert np.all(refined.disparity[ok] <= refined.searched_max[ok])
+    # the function alone: the true disparity is (nearly) a fixed point, and NaN stays NaN
+    exact = np.where(interior(truth.shape), truth, np.nan)
+    again = refine_disparity(left, right, exact)
+    assert np.nanmean(np.abs(again - truth)) < 0.08          # its noise floor here
+    assert np.isnan(again[~interior(truth.shape)]).all()
+
+
+def test_refinement_errors(slanted_plane):
+    left, right, truth = slanted_plane
+    with pytest.raises(ValueError, match="refine_window must be an odd integer 3..31"):
+        match_seeded(left, right, cell_prior(truth), refine_window=8)
+    with pytest.raises(ValueError, match="window must be an odd integer 3..31"):
+        refine_disparity(left, right, truth, window=1)
+    with pytest.raises(ValueError, match="iterations must be an integer 1..10"):
+        refine_disparity(left, right, truth, iterations=0)
+    with pytest.raises(ValueError, match="disparity must have the images' shape"):
+        refine_disparity(left, right, truth[:10])

@@ -220,7 +220,7 @@ def test_map_check_finds_the_hidden_wall_point_before_the_right_camera_grabs(lab
 
 
 # ------------------------------------------------------------------ the stereo filter
-def _synthetic_surface(disparity, valid, prior=None):
+def _synthetic_surface(disparity, valid, prior=None, images=None):
     h, w = disparity.shape
     f = focal_length_px(0.0175)
     P = disparity_to_points(np.where(valid, disparity, np.nan).astype(np.float32), focal_px=f, baseline_m=0.28,
@@ -228,8 +228,9 @@ def _synthetic_surface(disparity, valid, prior=None):
     state = HeadState()
     prior = np.where(np.isfinite(disparity), disparity, np.nan) if prior is None else prior
     seeds = SeedGrid(np.ones((1, 1)), np.ones((1, 1), bool), None, "full_grid")
+    left, right = images if images is not None else (np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8))
     return LocalSurface(disparity.astype(np.float32), valid, P, P, prior, seeds, None, None, None,
-                        np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8), camera2home(state, "left"), state, 0)
+                        left, right, camera2home(state, "left"), state, 0)
 
 
 def test_reliable_points_drop_pixels_near_disparity_jumps_and_holes():
@@ -238,9 +239,12 @@ def test_reliable_points_drop_pixels_near_disparity_jumps_and_holes():
     valid = np.ones(d.shape, bool)
     valid[10:14, 10:14] = False                    # a hole
     s = _synthetic_surface(d, valid)
-    keep, conf = rc.reliable_stereo_points(s, edge_margin_px=3, disparity_jump_px=1.5)
+    keep, conf = rc.reliable_stereo_points(s, edge_margin_px=3, disparity_jump_px=1.5, max_hole_px=0)
     assert not keep[:, 36:44].any() and keep[:, 20:30][30:].all()
     assert not keep[9:15, 9:15].any() and not keep[11, 7] and keep[11, 6] and keep[30, 5]
+    # by default a hole inside one flat surface is a pinhole: only the hole itself goes
+    keep_default, _ = rc.reliable_stereo_points(s, edge_margin_px=3)
+    assert keep_default[11, 9] and keep_default[11, 14] and not keep_default[11, 11]
     assert np.all((conf >= 0) & (conf <= 1)) and np.all(conf[~keep] == 0)
     # a smooth slope below the jump threshold is kept (a slanted surface, e.g. the table top)
     slope = np.tile(100.0 + 0.9 * np.arange(60)[:, None], (1, 80))
@@ -253,6 +257,82 @@ def test_reliable_points_drop_pixels_near_disparity_jumps_and_holes():
         rc.reliable_stereo_points(s, edge_margin_px=-1)
     with pytest.raises(TypeError, match="local_surface must be a vsrlib.stereo.LocalSurface"):
         rc.reliable_stereo_points(d)
+
+
+def test_reliable_points_keep_a_steep_noisy_slope_with_pinholes():
+    rng = np.random.default_rng(3)
+    rows = np.arange(80)[:, None]
+    slope = np.tile(100.0 + 0.9 * rows, (1, 90)) + rng.normal(0, 0.3, (80, 90))   # the table top
+    valid = np.ones(slope.shape, bool)
+    for r, c in rng.integers(8, 72, size=(60, 2)):                                    # scattered pinholes
+        valid[r:r + 2, c:c + 2] = False
+    s = _synthetic_surface(np.where(valid, slope, np.nan), valid)
+    keep, _ = rc.reliable_stereo_points(s, max_local_cost_ratio=None)
+    inner = (slice(8, -8), slice(8, -8))
+    assert keep[inner].sum() >= 0.95 * valid[inner].sum()
+    # with every hole an edge, the 6 px margins round them erase most of the surface
+    strict, _ = rc.reliable_stereo_points(s, max_hole_px=0, max_local_cost_ratio=None)
+    assert strict[inner].sum() < 0.4 * valid[inner].sum()
+    # a jump onto another surface is still an edge, however steep the slope
+    stepped = np.where(np.arange(90)[None, :] < 45, slope, slope + 20.0)
+    keep_step, _ = rc.reliable_stereo_points(_synthetic_surface(stepped, np.ones(slope.shape, bool)),
+                                             max_local_cost_ratio=None)
+    assert not keep_step[:, 39:51].any() and keep_step[20:60, 10:30].all()
+
+
+def test_a_hole_between_two_surfaces_is_not_a_pinhole():
+    d = np.full((60, 80), 120.0)
+    d[:, 40:] = 150.0
+    hole = np.zeros(d.shape, bool)
+    hole[28:32, 38:42] = True                                 # a 16 px hole across a depth edge
+    valid = ~hole
+    s = _synthetic_surface(np.where(valid, d, np.nan), valid)
+    keep, _ = rc.reliable_stereo_points(s, edge_margin_px=3, max_local_cost_ratio=None)
+    assert not keep[28:32, 35:45].any() and keep[28:32, 30].all()   # the margin round the hole applies
+    # the same hole inside one plane is a pinhole: nothing round it is dropped
+    flat = np.where(valid, 120.0, np.nan)
+    keep_flat, _ = rc.reliable_stereo_points(_synthetic_surface(flat, valid), edge_margin_px=3,
+                                             max_local_cost_ratio=None)
+    np.testing.assert_array_equal(keep_flat[5:-5, 5:-5], valid[5:-5, 5:-5])
+
+
+def test_wide_margin_along_rows_next_to_a_region_searched_in_vain():
+    d = np.full((80, 120), 140.0)
+    valid = np.ones(d.shape, bool)
+    valid[:, 80:] = False                         # searched (prior everywhere) but no disparity
+    s = _synthetic_surface(np.where(valid, d, np.nan), valid, prior=np.full(d.shape, 140.0))
+    keep, _ = rc.reliable_stereo_points(s, edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
+    assert not keep[:, 80 - 14:80].any() and keep[20:60, 50:80 - 15].all()
+    # not searched there (no prior): the ordinary 6 px margin
+    prior = np.where(valid, 140.0, np.nan)
+    keep_plain, _ = rc.reliable_stereo_points(_synthetic_surface(np.where(valid, d, np.nan), valid, prior=prior),
+                                              edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
+    assert keep_plain[20:60, 80 - 13:80 - 7].all() and not keep_plain[:, 80 - 6:80].any()
+    with pytest.raises(ValueError, match="failed_margin_px must be an integer"):
+        rc.reliable_stereo_points(s, failed_margin_px=-1)
+    with pytest.raises(ValueError, match="max_local_cost_ratio must be a number > 0"):
+        rc.reliable_stereo_points(s, max_local_cost_ratio=0.0)
+
+
+def test_local_cost_test_drops_a_surface_matched_at_the_wrong_disparity():
+    import cv2
+    rng = np.random.default_rng(5)
+    texture = cv2.GaussianBlur(rng.normal(size=(70, 200)).astype(np.float32), (0, 0), 1.2)
+    texture = np.clip(128 + 40 * texture / texture.std(), 0, 255)
+    true_d = 30
+    right = texture[:, 60:].astype(np.uint8)
+    left = texture[:, 60 - true_d:200 - true_d].astype(np.uint8)      # left (r, c) = right (r, c - 30)
+    shape = left.shape
+    valid = np.ones(shape, bool)
+    right_d = _synthetic_surface(np.full(shape, float(true_d)), valid, images=(left, right))
+    wrong_d = _synthetic_surface(np.full(shape, float(true_d + 12)), valid, images=(left, right))
+    inner = (slice(10, -10), slice(60, -10))
+    keep_right, _ = rc.reliable_stereo_points(right_d)
+    keep_wrong, _ = rc.reliable_stereo_points(wrong_d)
+    assert keep_right[inner].mean() > 0.95
+    assert keep_wrong[inner].mean() < 0.05
+    keep_off, _ = rc.reliable_stereo_points(wrong_d, max_local_cost_ratio=None)
+    assert keep_off[inner].all()
 
 
 def test_searched_cells_are_those_matched_in_vain():
@@ -296,6 +376,10 @@ def test_reconstruct_rejects_bad_options_before_moving(lab_scene, calibration):
              ({"k4": -1}, ValueError, "k4 must be a number >= 0"),
              ({"min_new_cells": -5}, ValueError, "min_new_cells must be an integer"),
              ({"unproductive_radius": -0.1}, ValueError, "unproductive_radius must be a number >= 0"),
+             ({"unmapped_per": "cells"}, ValueError, "unmapped_per must be 'field' or 'view'"),
+             ({"max_hole_px": -1}, ValueError, "max_hole_px must be an integer"),
+             ({"max_fixation_retries": -1}, ValueError, "max_fixation_retries must be an integer"),
+             ({"failed_margin_px": 1.5}, TypeError, "failed_margin_px must be an integer"),
              ({"field": (-30, 30, -10, 10)}, ValueError, "angles are in radians"),
              ({"start": "centre"}, ValueError, "start must be 'left_centre' or a 3-D point"),
              ({"stereo_options": {"mode": "paper"}}, ValueError, "stereo_options must not set 'mode'"),

@@ -48,6 +48,8 @@ def test_slanted_plane_recovered_from_the_focus_grid(calibration):
     world, record = fixated(scene_from_dict(SLANTED_PLANE), calibration)
     ls = stereo.estimate_local_surface(world.device, calibration, fixation_point_home=record.fixation_point_home,
                                        mode="full_grid")
+    # the full-grid mode reads only the left grid, so the right one is not swept
+    assert ls.grid_right is None and ls.frames == ls.grid_left.frames + 2
     truth = evaluate_stereo.surface_truth(ls, world)
     # the plane's disparity spans about 20 px: no single window of +-6 px would hold it
     true_d = truth["disparity"][truth["stereo_visible"]]
@@ -215,7 +217,7 @@ def test_fit_circle_by_hand():
     assert abs(robust - 0.2) < 0.25 * abs(plain - 0.2)
 
 
-@pytest.mark.parametrize("module", ["stereo", "matching"])
+@pytest.mark.parametrize("module", ["stereo", "matching", "seed_hypotheses"])
 def test_observer_modules_do_not_reach_for_truth(module):
     """vsrlib.stereo and vsrlib.matching must not name truth, the renderer or evaluation outside comments."""
     import importlib

@@ -216,8 +216,25 @@ def test_unmapped_view_fraction_counts_the_unknown_share_of_the_view():
     clipped = tg.unmapped_view_fraction(m, [-8 * DEG], [0.0], half_width=2 * DEG,
                                         field=(-20 * DEG, -8 * DEG, -2 * DEG, 2 * DEG))
     assert clipped[0] < 0.1
+    # per view: a view half outside the field uncovers half as much as one inside it
+    field = (-30 * DEG, 30 * DEG, -10 * DEG, 10 * DEG)
+    inside_field = tg.unmapped_view_fraction(m, [0.0], [0.0], half_width=2 * DEG, field=field, per="view")
+    half_out = tg.unmapped_view_fraction(m, [0.0], [10 * DEG], half_width=2 * DEG, field=field, per="view")
+    per_field = tg.unmapped_view_fraction(m, [0.0], [10 * DEG], half_width=2 * DEG, field=field)
+    assert inside_field[0] == pytest.approx(1.0, abs=0.03)
+    assert half_out[0] == pytest.approx(0.5, abs=0.05) and per_field[0] == 1.0
     with pytest.raises(ValueError, match="half_width must be an angle in rad"):
         tg.unmapped_view_fraction(m, [0.0], [0.0], half_width=10.0)
+    with pytest.raises(ValueError, match="per must be 'field' or 'view'"):
+        tg.unmapped_view_fraction(m, [0.0], [0.0], per="cells")
+    # directions known hidden or searched in vain are not there to be uncovered
+    hidden = np.zeros(m.shape, bool)
+    hidden[:, m.azimuths < 0.0] = True
+    halved = tg.unmapped_view_fraction(m, [0.0], [0.0], half_width=2 * DEG, field=field, per="view",
+                                       exclude=hidden)
+    assert halved[0] == pytest.approx(0.5, abs=0.05)
+    with pytest.raises(ValueError, match="exclude must have the map's shape"):
+        tg.unmapped_view_fraction(m, [0.0], [0.0], exclude=np.zeros((3, 3), bool))
 
 
 def test_criterion_8_term_moves_the_choice_towards_the_unknown_field():

@@ -507,7 +507,7 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
 
 def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seeding: str = "frontal",
                      frontal_depth_m: float = 2.9, uniform_disparity_px: float | None = None, half_width: int = 6,
-                     edge_margin_px: int = 6, disparity_jump_px: float = 1.5,
+                     edge_margin_px: int = 6, disparity_jump_px: float = 3.0,
                      surface_map: SurfaceMap | None = None) -> MethodRun:
     """Stereo alone over a scan: one constant seed over the whole image at each head state.
 
@@ -706,7 +706,7 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
     stereo_options = options.get("stereo_options") or {}
     half_width = int(stereo_options.get("half_width", 6))
     edge_margin_px = int(options.get("edge_margin_px", 6))
-    disparity_jump_px = float(options.get("disparity_jump_px", 1.5))
+    disparity_jump_px = float(options.get("disparity_jump_px", 3.0))
 
     def say(name, run):
         if progress:

@@ -799,6 +799,41 @@ def default_grid_steps(calibration: FocusCalibration, f_number: float, *, min_fr
     return np.round(np.linspace(0, FOCUS_STEPS, n)).astype(int)
 
 
+def _cell_sums(image: np.ndarray, cells, inset: int) -> np.ndarray:
+    """Sum of ``image`` over each cell less ``inset`` px on every side, (len(cells),)."""
+    integral = cv2.integral(image, sdepth=cv2.CV_64F)
+    r0, c0, h, w = (np.array(v) for v in zip(*cells))
+    top, left = r0 + inset, c0 + inset
+    bottom, right = r0 + h - inset, c0 + w - inset
+    return integral[bottom, right] - integral[top, right] - integral[bottom, left] + integral[top, left]
+
+
+def _cell_values(frame, cells, grid, criterion) -> tuple[np.ndarray, np.ndarray]:
+    """Criterion and texture SNR of every cell of one frame, each (n, m).
+
+    The same numbers as :func:`tenengrad` and :func:`texture_snr` on each cell's crop
+    (their 3 x 3 filters' interior values depend on the crop's pixels alone, so they are
+    computed once on the frame and summed per cell by integral images); any other
+    criterion is called on each crop.
+    """
+    g = frame.astype(np.float64)
+    n, m = grid
+    area = np.array([h * w for _, _, h, w in cells], float)
+    interior = np.array([(h - 2) * (w - 2) for _, _, h, w in cells], float)
+    mean = _cell_sums(g, cells, 0) / area
+    var = np.maximum(_cell_sums(g * g, cells, 0) / area - mean * mean, 0.0)
+    noise = math.sqrt(math.pi / 2.0) * _cell_sums(np.abs(cv2.filter2D(g, cv2.CV_64F, _IMMERKAER)), cells, 1) \
+        / interior / 6.0
+    snr = var / np.maximum(noise, 0.5) ** 2  # 8-bit rounding alone is ~0.3 grey levels
+    if criterion is tenengrad:
+        gx = cv2.Sobel(g, cv2.CV_64F, 1, 0, ksize=3)
+        gy = cv2.Sobel(g, cv2.CV_64F, 0, 1, ksize=3)
+        values = _cell_sums(gx * gx + gy * gy, cells, 1) / interior
+    else:
+        values = np.array([criterion(frame[r:r + h, c:c + w]) for r, c, h, w in cells])
+    return values.reshape(n, m), snr.reshape(n, m)
+
+
 def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10), steps=None,
                criterion="tenengrad", min_prominence: float = 0.2, peak_model: str = "lorentzian") -> FocusGrid:
     """Focus depth for every cell of an n x m grid, from one sweep of full frames.
@@ -853,10 +888,8 @@ def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10)
     for k, s in enumerate(steps):
         _move_focus(device, side, s)
         frame = device.grab(side)
-        for idx, (r, c, h, w) in enumerate(cells):
-            cell = frame[r:r + h, c:c + w]
-            values[k, idx // m, idx % m] = crit(cell)
-            snr[idx // m, idx % m] = max(snr[idx // m, idx % m], texture_snr(cell))
+        values[k], frame_snr = _cell_values(frame, cells, (n, m), crit)
+        np.maximum(snr, frame_snr, out=snr)
     _move_focus(device, side, start)
 
     spacing = float(np.median(np.diff(steps)))

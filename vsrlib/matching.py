@@ -58,32 +58,54 @@ searched over the same windows on the same aggregated costs (Hirschmuller
 make the matcher fail the way the paper's Figure 11 shows: with a wrong
 prior it mostly returns *no* disparity, not confident wrong ones.
 
-*Backends.*  ``backend="numpy"`` (the default and the reference) is the
-design above.  ``backend="opencv"`` runs OpenCV's StereoSGBM once per
+*Backends.*  ``backend="numpy"`` (the reference) is the design above.
+``backend="opencv"`` (the default) runs OpenCV's StereoSGBM once per
 rectangle of constant rounded prior (a focus-grid prior gives at most one
 per grid cell), with the right image shifted so that SGBM's disparity range
 is the rectangle's window (rounded up to a multiple of 16 disparities);
 disparities outside each pixel's window are never accepted (window-edge
-test (i), SGBM's own uniqueness and left-right tests), but it has no
-evidence test (iii), so a wrong prior yields confident wrong disparities
-instead of none: on the lab pair seeded with a frontal plane at 2.9 m it
-returns 38% of the image valid, 93% of it grossly wrong, where the numpy
-backend returns 0.7%, none wrong.  That is why numpy stays the default.
+test (i), SGBM's own uniqueness and left-right tests stand for (ii) and
+(iv)), and the evidence test (iii) runs on a lattice: census costs (the
+same ``block_size`` census on the same ``presmooth_sigma`` smoothing) only
+at every ``evidence_stride``-th pixel of every ``evidence_stride``-th row,
+at the chosen disparity and over the whole window, box sums of about
+``evidence_window`` px on the lattice, each pixel taking its lattice
+point's decision.  Differences from the numpy test: SGBM's choice is
+sub-pixel and made on its own (Birchfield-Tomasi) costs, so the census
+cost is taken at the better of the two integer disparities bracketing it
+(at the nearest one alone correct Motorcycle regions score 0.45 to 0.5 and
+the test removed 1.4% of good pixels there); only pixels SGBM kept enter
+the sums (the numpy test sums over every matched pixel); and the decision
+is made on 4 x 4 px blocks.  With it, the lab pair seeded with a frontal
+plane at 2.9 m gives 1.0% of the image valid, 0.15% of that grossly wrong
+(without it: 38% valid, 93% of it wrong; numpy backend: 0.7%, none wrong).
 
-Performance (``python benchmarks/bench_stereo.py --repeats 7`` and
-``compare_on_motorcycle(repeats=15)`` on the project's 2-core machine,
-medians, methods interleaved; the machine is shared with other work, so
-wall times vary by up to 30% between runs).  Motorcycle (500 x 741, full
-SGBM range 64 disparities, prior rounded to 8 px, ``half_width=15``):
-numpy 1.1 s, opencv 0.11 s, full-range StereoSGBM 0.11 s; bad-2.0 0.183,
-0.175 and 0.183.  So the opencv backend is at least as accurate as
-full-range SGBM in about the same time (0.106 against 0.111 s in the
-15-repeat run; 40% fewer cost evaluations, spent partly on ~50 calls and
-numpy bookkeeping), while the numpy reference is about 10 times slower.  A
-512 x 512 pair with ``half_width=6``: numpy 0.3-0.5 s, opencv 0.06 s, full
-SGBM (80 disparities) 0.10 s.  In the numpy backend about half the time is
-the SGM recursion, a quarter the left-right check; time and memory scale as
-``H * W * (2 half_width + 1)``.
+*Sub-pixel refinement.*  Both backends estimate sub-pixel disparity by a
+parabola through whole-pixel costs, which is biased towards whole pixels.
+:func:`refine_disparity` (``refine_window``; off by default, on in the lab
+pipeline, :data:`vsrlib.stereo.REFINE_WINDOW_PX`) adds one local
+least-squares step along the epipolar line: on a frontal plane between
+whole pixels the mean error falls from about 0.2 to 0.05 px; on surfaces
+slanted along the rows it does not help.  It costs about 20 ms per
+512 x 512 pair and moves no disparity out of its window.
+
+Performance (``python benchmarks/bench_stereo.py --repeats 9 --no-lab`` on
+the project's 2-core machine; medians, methods interleaved in rotated order;
+all single-threaded; the machine is shared, so wall times vary by 10-30%
+between runs).  Motorcycle (500 x 741, prior rounded to 8 px,
+``half_width=15``, 31 labels in 32 StereoSGBM disparities): opencv backend
+0.110 s, bad-2.0 0.181, density 0.901; numpy backend 1.18 s, 0.183, 0.889;
+full-range StereoSGBM (64 disparities) 0.121 s, 0.184, 0.871.  So the
+default backend is at least as accurate as full-range SGBM and about 10%
+faster (0.91 of SGBM's time, ratio of medians; 0.90-0.95 in other runs),
+not more: StereoSGBM's time per pixel is about 90 ns plus 4.5 ns per
+disparity, so halving the disparities saves only about a third, and the
+evidence lattice (about 15 ms) and the 1 px margins take part of that.  A
+512 x 512 slanted plane with ``half_width=6`` (16 disparities): opencv
+0.055 s, numpy 0.49 s, full SGBM (80 disparities) 0.093 s.  In the numpy
+backend about half the time is the SGM recursion, a quarter the left-right
+check; time and memory scale as ``H * W * (2 half_width + 1)``; the opencv
+backend's as ``H * W * (a + b n)`` with ``n`` the window rounded up to 16.
 
 Conventions: images are indexed ``(row, col)``; a left pixel ``(r, c)`` with
 disparity ``d >= 0`` matches the right pixel ``(r, c - d)``; disparities in
@@ -114,6 +136,7 @@ __all__ = [
     "BACKENDS",
     "MatchResult",
     "match_seeded",
+    "refine_disparity",
     "disparity_to_points",
     "depth_to_disparity",
 ]
@@ -142,7 +165,8 @@ class MatchResult:
         True where ``disparity`` is finite.
     cost : (H, W) float32 ndarray
         Aggregated (summed over paths) matching cost at the chosen integer
-        disparity; NaN where invalid.
+        disparity; NaN where invalid, and everywhere for the ``"opencv"``
+        backend (StereoSGBM does not expose its costs).
     searched_min : (H, W) int32 ndarray, px
         Lowest integer disparity searched at each pixel; -1 where the pixel
         was not matched (masked out, no prior, or an empty window).
@@ -479,8 +503,9 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
                  block_size=7, p1=16.0, p2=96.0, uniqueness=0.05,
                  lr_tolerance=1.0, subpixel=True, paths=8,
                  max_cost_ratio=0.45, evidence_window=61,
-                 presmooth_sigma=0.7, backend="numpy",
-                 sgbm_block_size=5, sgbm_margin=4) -> MatchResult:
+                 presmooth_sigma=0.7, backend="opencv",
+                 sgbm_block_size=5, sgbm_margin=1, evidence_stride=4,
+                 refine_window=None) -> MatchResult:
     """Dense stereo matching inside search windows set by a coarse prior.
 
     Parameters
@@ -519,34 +544,50 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
     paths : {4, 8}
         Number of SGM path directions.
     max_cost_ratio : float or None
-        Evidence test: over an ``evidence_window`` square, the mean census
-        cost at the chosen disparities must be below ``max_cost_ratio`` times
-        the mean census cost of all candidates in the windows.  Correct
-        matches score about 0.1 to 0.35; a window that misses the true
-        disparity scores about 0.5 (only chance agreements), so this is the
-        test that rejects the output of a wrong prior.  None disables it.
+        Evidence test (both backends): over an ``evidence_window`` square,
+        the mean census cost at the chosen disparities must be below
+        ``max_cost_ratio`` times the mean census cost of all candidates in
+        the windows.  Correct matches score about 0.1 to 0.35; a window that
+        misses the true disparity scores about 0.5 (only chance agreements),
+        so this is the test that rejects the output of a wrong prior.  None
+        disables it.
     evidence_window : int, px
         Side of the square over which the evidence test averages (odd).
     presmooth_sigma : float, px
         Gaussian pre-smoothing of both images before the census transform
-        (suppresses census bit flips from sensor noise); 0 disables.
-    backend : {"numpy", "opencv"}
-        ``"numpy"`` (the reference): census costs, the SGM recursion above and
-        all four rejection tests.  ``"opencv"``: OpenCV's StereoSGBM run on
-        each rectangle of constant rounded prior (plus ``sgbm_margin``) with
-        its disparity range shifted to the rectangle's window (see
+        (suppresses census bit flips from sensor noise); 0 disables.  For
+        the opencv backend it applies to the evidence test's census only.
+    backend : {"opencv", "numpy"}
+        ``"opencv"`` (the default): OpenCV's StereoSGBM run on each
+        rectangle of constant rounded prior (plus ``sgbm_margin``) with its
+        disparity range shifted to the rectangle's window (see
         :func:`_match_opencv`); only disparities inside each pixel's window
         are accepted, with the window-edge test (i), SGBM's own uniqueness
-        test (``uniqueness`` as its ratio) and left-right check
-        (``lr_tolerance``); ``block_size``, ``p1``, ``p2``, ``paths``,
-        ``max_cost_ratio``, ``evidence_window`` and ``presmooth_sigma`` do
-        not apply (there is no evidence test (iii)).
+        test (``uniqueness`` as its ratio), left-right check
+        (``lr_tolerance``) and the evidence test (iii) on a lattice of
+        stride ``evidence_stride`` (see the module notes for how it differs);
+        ``block_size`` is the evidence test's census; ``p1``, ``p2`` and
+        ``paths`` do not apply.  ``"numpy"`` (the reference): census costs,
+        the SGM recursion above and all four rejection tests per pixel,
+        about ten times slower.
     sgbm_block_size : int, px
         StereoSGBM's block size for the opencv backend (odd, 1 to 11);
         P1 = 8 b^2, P2 = 32 b^2, OpenCV's recommended penalties.
     sgbm_margin : int, px
         Rows and columns added round each rectangle for the opencv backend,
-        so that SGM paths enter it already settled.
+        so that SGM paths enter it already settled.  1 px is the default
+        because every margin pixel costs as much as a matched one: on
+        Motorcycle 4 px improve bad-2.0 by 0.003 and cost about 10% time.
+    evidence_stride : int, px
+        Lattice stride of the opencv backend's evidence test (1 .. 16; 1
+        tests every pixel).
+    refine_window : int or None, px
+        Side of the window of a final sub-pixel refinement
+        (:func:`refine_disparity`, one step, both backends; odd, 3 to 31).
+        None (the default, and the matcher the Motorcycle comparison times)
+        keeps the matcher's own parabola estimate.  The lab pipeline
+        (:func:`vsrlib.stereo.match_pair`) uses 9: it removes most of the
+        pixel-locking bias (see ``benchmarks/bench_stereo.py``).
 
     Returns
     -------
@@ -591,6 +632,108 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
     >>> bool(np.nanmedian(np.abs(result.disparity - 20)) < 0.5)
     True
     """
+    if refine_window is not None and (isinstance(refine_window, bool) or int(refine_window) != refine_window
+                                      or not 3 <= refine_window <= 31 or refine_window % 2 == 0):
+        raise ValueError(f"refine_window must be an odd integer 3..31 px or None; got {refine_window!r}")
+    result = _match_unrefined(
+        left, right, initial_disparity, half_width=half_width, mask=mask, block_size=block_size, p1=p1, p2=p2,
+        uniqueness=uniqueness, lr_tolerance=lr_tolerance, subpixel=subpixel, paths=paths,
+        max_cost_ratio=max_cost_ratio, evidence_window=evidence_window, presmooth_sigma=presmooth_sigma,
+        backend=backend, sgbm_block_size=sgbm_block_size, sgbm_margin=sgbm_margin,
+        evidence_stride=evidence_stride)
+    if refine_window is not None and subpixel and result.valid.any():
+        refined = refine_disparity(left, right, result.disparity, window=int(refine_window),
+                                   presmooth_sigma=presmooth_sigma)
+        # never leave the searched window: the guarantee of the seeded search
+        low = result.searched_min.astype(np.float32)
+        high = result.searched_max.astype(np.float32)
+        result.disparity = np.where(result.valid, np.clip(refined, low, high), np.nan).astype(np.float32)
+    return result
+
+
+def refine_disparity(left, right, disparity, *, window=9, iterations=1, presmooth_sigma=0.7,
+                     max_step=0.5) -> np.ndarray:
+    """Sub-pixel refinement of a disparity map by local least squares (Lucas-Kanade, 1-D).
+
+    At each pixel with a disparity ``d`` the right image is resampled at
+    ``(r, c - d)`` and ``d`` is corrected by the least-squares shift that best
+    aligns the two ``window`` x ``window`` neighbourhoods along the epipolar
+    line, after removing each neighbourhood's mean (so a brightness offset
+    between the cameras costs nothing):
+    ``delta = -sum((L - R_d) R_x) / sum(R_x**2)``.  Winner-take-all on a
+    cost curve sampled at whole pixels (a parabola through three costs) is
+    biased towards whole pixels ("pixel locking"); this is not.  The window
+    is taken to hold one disparity: on a frontal plane between whole pixels
+    the mean error drops from about 0.2 px to 0.05 px, but on a surface
+    slanted along the rows by 0.1 px of disparity per pixel it is about a
+    third worse than the matcher's own estimate (``tests/test_matching.py``
+    and the module notes).
+
+    Parameters
+    ----------
+    left, right : (H, W) ndarray, grey levels
+        Rectified pair; left ``(r, c)`` matches right ``(r, c - d)``.
+    disparity : (H, W) float ndarray, px
+        Disparities to refine; NaN where there is none (left NaN).
+    window : int, px
+        Side of the least-squares window (odd).
+    iterations : int
+        Gauss-Newton steps (>= 1).  One is best on the lab scene and on
+        Motorcycle; a second moves pixels near depth edges and in weak
+        texture further off (Motorcycle bad-2.0 0.181 to 0.198).
+    presmooth_sigma : float, px
+        Gaussian smoothing of both images first (0: none).
+    max_step : float, px
+        Largest correction per step: the matcher is within a pixel already,
+        and near depth edges the window mixes two surfaces.
+
+    Returns
+    -------
+    (H, W) float32 ndarray, px
+        Refined disparities; NaN where ``disparity`` is NaN.
+
+    References
+    ----------
+    .. [1] B. D. Lucas and T. Kanade, "An iterative image registration
+           technique with an application to stereo vision", IJCAI 1981.
+    """
+    left, right = _check_pair(left, right)
+    if isinstance(window, bool) or int(window) != window or not 3 <= window <= 31 or window % 2 == 0:
+        raise ValueError(f"window must be an odd integer 3..31 px; got {window!r}")
+    if isinstance(iterations, bool) or int(iterations) != iterations or not 1 <= iterations <= 10:
+        raise ValueError(f"iterations must be an integer 1..10; got {iterations!r}")
+    disparity = np.asarray(disparity, np.float32)
+    if disparity.shape != left.shape:
+        raise ValueError(f"disparity must have the images' shape {left.shape}; got {disparity.shape}")
+    L = left.astype(np.float32)
+    R = right.astype(np.float32)
+    if presmooth_sigma > 0:
+        L = cv2.GaussianBlur(L, (0, 0), presmooth_sigma)
+        R = cv2.GaussianBlur(R, (0, 0), presmooth_sigma)
+    height, width = L.shape
+
+    def box(a):
+        return cv2.boxFilter(a, -1, (window, window), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+    L0 = L - box(L)
+    R_x = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3) / np.float32(8.0)
+    rows, cols = np.mgrid[0:height, 0:width].astype(np.float32)
+    known = np.isfinite(disparity)
+    d = np.where(known, disparity, 0.0).astype(np.float32)
+    for _ in range(int(iterations)):
+        map_x = cols - d
+        R_d = cv2.remap(R, map_x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        R_xd = cv2.remap(R_x, map_x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        residual = L0 - (R_d - box(R_d))
+        delta = -box(residual * R_xd) / np.maximum(box(R_xd * R_xd), np.float32(1e-3))
+        d += np.clip(delta, -max_step, max_step)
+    return np.where(known, d, np.nan).astype(np.float32)
+
+
+def _match_unrefined(left, right, initial_disparity, *, half_width, mask, block_size, p1, p2, uniqueness,
+                     lr_tolerance, subpixel, paths, max_cost_ratio, evidence_window, presmooth_sigma, backend,
+                     sgbm_block_size, sgbm_margin, evidence_stride) -> MatchResult:
+    """:func:`match_seeded` before its final sub-pixel refinement."""
     left, right = _check_pair(left, right)
     height, width = left.shape
     prior = np.asarray(initial_disparity, dtype=np.float64)
@@ -627,6 +770,8 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
             raise ValueError(f"sgbm_block_size must be an odd integer 1..11; got {sgbm_block_size!r}")
         if int(sgbm_margin) != sgbm_margin or sgbm_margin < 0:
             raise ValueError(f"sgbm_margin must be an integer >= 0 px; got {sgbm_margin!r}")
+        if int(evidence_stride) != evidence_stride or not 1 <= evidence_stride <= 16:
+            raise ValueError(f"evidence_stride must be an integer 1..16 px; got {evidence_stride!r}")
     if max_cost_ratio is not None and not max_cost_ratio > 0:
         raise ValueError(f"max_cost_ratio must be > 0 or None; got {max_cost_ratio}")
     if presmooth_sigma < 0:
@@ -647,7 +792,8 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
             "mask is empty: no pixel is both masked in and has a finite "
             "initial disparity, so there is nothing to match"
         )
-    rounded = np.rint(np.where(allowed, prior, 0.0)).astype(np.int64)
+    rounded = np.where(allowed, prior, 0.0)
+    rounded = np.rint(rounded, out=rounded).astype(np.int32)
     if not (allowed & (rounded >= -half_width) & (rounded <= width - 1)).any():
         values = prior[allowed]
         raise ValueError(
@@ -659,9 +805,13 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
     if backend == "opencv":
         return _match_opencv(left, right, rounded, allowed, half_width=half_width,
                              block_size=int(sgbm_block_size), margin=int(sgbm_margin),
-                             uniqueness=uniqueness, lr_tolerance=lr_tolerance, subpixel=subpixel)
+                             uniqueness=uniqueness, lr_tolerance=lr_tolerance, subpixel=subpixel,
+                             census_block_size=block_size, presmooth_sigma=presmooth_sigma,
+                             max_cost_ratio=max_cost_ratio, evidence_window=evidence_window,
+                             evidence_stride=int(evidence_stride))
 
     # Search windows, clipped so that the right pixel (r, c - d) exists.
+    rounded = rounded.astype(np.int64)
     cols = np.arange(width)[None, :]
     lowest = np.maximum(rounded - half_width, 0)
     highest = np.minimum(rounded + half_width, cols)
@@ -736,25 +886,141 @@ def _constant_prior_rectangles(rounded, active):
     """Split the image into rectangles of one rounded prior, (r0, r1, c0, c1, p).
 
     Bands are runs of rows whose rounded prior rows (with inactive pixels
-    marked) are identical; within a band, runs of columns of one value.  A
-    focus-grid prior gives at most one rectangle per grid cell.
+    marked) are identical; within a band, runs of columns of one value.
+    Rectangles of the same columns and prior in consecutive bands are then
+    merged (fewer, taller StereoSGBM calls, less margin).  A focus-grid prior
+    gives at most one rectangle per grid cell.
     """
     height, width = rounded.shape
-    marked = np.where(active, rounded, np.iinfo(np.int64).min)
+    marked = np.where(active, rounded, np.iinfo(rounded.dtype).min)
     row_change = np.flatnonzero(np.any(marked[1:] != marked[:-1], axis=1)) + 1
     bands = np.r_[0, row_change, height]
+    open_rects = {}  # (c0, c1, p) -> [r0, r1] of the rectangle ending at the current band
     rectangles = []
     for r0, r1 in zip(bands[:-1], bands[1:]):
         line = marked[r0]
         cuts = np.r_[0, np.flatnonzero(line[1:] != line[:-1]) + 1, width]
+        current = {}
         for c0, c1 in zip(cuts[:-1], cuts[1:]):
             if active[r0, c0]:
-                rectangles.append((int(r0), int(r1), int(c0), int(c1), int(line[c0])))
-    return rectangles
+                key = (int(c0), int(c1), int(line[c0]))
+                rows = open_rects.pop(key, None)
+                current[key] = [rows[0] if rows is not None else int(r0), int(r1)]
+        rectangles.extend((rows[0], rows[1], *key) for key, rows in open_rects.items())
+        open_rects = current
+    rectangles.extend((rows[0], rows[1], *key) for key, rows in open_rects.items())
+    return sorted((r0, r1, c0, c1, p) for r0, r1, c0, c1, p in rectangles)
+
+
+def _census_rows(image, block_size, rows, *, col_step=1):
+    """Census words at rows ``rows`` and columns ``col_step // 2 :: col_step``.
+
+    The same bits as :func:`_census` (neighbour darker than the centre, edge
+    replicated), computed at those pixels only, with OpenCV's comparisons
+    (several times faster than numpy's on these small arrays).  Returns a
+    list of n_words (len(rows), n_cols) uint64 arrays.
+    """
+    radius = block_size // 2
+    width = image.shape[1]
+    padded = cv2.copyMakeBorder(image, radius, radius, radius, radius, cv2.BORDER_REPLICATE)
+    n_words = (block_size * block_size - 1 + 63) // 64
+    first = radius + col_step // 2
+    centre = np.ascontiguousarray(padded[rows + radius, first:radius + width:col_step])
+    n_cols = centre.shape[1]
+    byte_planes = np.zeros((8 * n_words, rows.size, n_cols), dtype=np.uint8)
+    darker = np.empty((rows.size, n_cols), dtype=np.uint8)
+    bit = 0
+    for dr in range(-radius, radius + 1):
+        band = padded[rows + radius + dr]
+        for dc in range(-radius, radius + 1):
+            if dr == 0 and dc == 0:
+                continue
+            neighbour = band[:, first + dc:radius + dc + width:col_step]
+            if col_step > 1:
+                neighbour = np.ascontiguousarray(neighbour)
+            cv2.compare(neighbour, centre, cv2.CMP_LT, dst=darker)
+            cv2.bitwise_and(darker, 1 << (bit % 8), dst=darker)
+            cv2.bitwise_or(byte_planes[bit // 8], darker, dst=byte_planes[bit // 8])
+            bit += 1
+    # interleave the byte planes of each word (cv2.merge is a fast transpose)
+    return [cv2.merge(list(byte_planes[8 * i:8 * i + 8])).view(np.uint64)[..., 0]
+            for i in range(n_words)]
+
+
+def _evidence_on_lattice(left, right, disparity, searched_min, searched_max, *, block_size,
+                         presmooth_sigma, evidence_window, max_cost_ratio, stride):
+    """Evidence test (iii) of the numpy backend, on a lattice of stride ``stride`` px.
+
+    Lattice point ``(i, j)`` is the pixel ``(i stride + stride // 2, j stride
+    + stride // 2)`` and stands for the pixels ``[i stride, (i + 1) stride) x
+    [j stride, (j + 1) stride)`` (the last row and column of points also for
+    the few pixels beyond).  Where it has a finite ``disparity`` ``d``, its
+    census Hamming cost is taken at the better of the integer disparities
+    ``floor(d)`` and ``ceil(d)`` that bracket the sub-pixel estimate, and
+    its mean cost over the whole window ``searched_min .. searched_max``;
+    both are summed over a box of about ``evidence_window`` px (the odd
+    number of points nearest ``evidence_window / stride``), and the point
+    passes if the first sum is below ``max_cost_ratio`` times the second.
+    Returns (H, W) bool, each pixel the decision of its lattice point.
+    """
+    height, width = left.shape
+    lattice = (slice(stride // 2, None, stride), slice(stride // 2, None, stride))
+    chosen = disparity[lattice]
+    picked = ~np.isnan(chosen)
+    n_rows, n_cols = chosen.shape
+    rows = np.arange(n_rows) * stride + stride // 2
+    cols = np.arange(n_cols) * stride + stride // 2
+    if presmooth_sigma > 0:
+        # 1/16 grey level fixed point: OpenCV compares int16 twice as fast as float32
+        left = cv2.GaussianBlur(left.astype(np.int16) << 4, (0, 0), presmooth_sigma)
+        right = cv2.GaussianBlur(right.astype(np.int16) << 4, (0, 0), presmooth_sigma)
+    census_left = _census_rows(left, block_size, rows, col_step=stride)  # (R, C) each
+    census_right = [word.reshape(-1) for word in _census_rows(right, block_size, rows)]  # (R W,)
+    low = np.where(picked, searched_min[lattice], 0)
+    span = np.where(picked, searched_max[lattice] - low, -1)
+    # flat index of the right pixel (row, col - low), the window's low end;
+    # every index read below lies in its own row (the windows are clipped)
+    start = (np.arange(n_rows)[:, None] * width + cols[None, :]) - low
+
+    buffer = np.empty(picked.shape, dtype=np.uint64)
+
+    def hamming(flat_index):
+        total = np.zeros(picked.shape, dtype=np.uint16)
+        for word_left, word_right in zip(census_left, census_right):
+            word_right.take(flat_index, out=buffer)
+            np.bitwise_xor(buffer, word_left, out=buffer)
+            total += np.bitwise_count(buffer)
+        return total
+
+    estimate = np.where(picked, chosen, low)
+    chosen_cost = np.minimum(hamming(start + low - np.floor(estimate).astype(np.int64)),
+                             hamming(start + low - np.ceil(estimate).astype(np.int64)))
+    chosen_cost[~picked] = 0
+    window_sum = np.zeros(picked.shape, dtype=np.uint16)  # at most 31 x 224 bits
+    full_span = int(span[picked].min()) if picked.any() else 0
+    for k in range(int(span.max()) + 1):
+        cost = hamming(start - k)
+        if k > full_span:
+            cost[k > span] = 0
+        window_sum += cost
+    window_mean = np.where(picked, window_sum / np.maximum(span + 1, 1).astype(np.float32), 0)
+    window_mean = window_mean.astype(np.float32)
+    chosen_cost = chosen_cost.astype(np.float32)
+    side = 2 * int(round((evidence_window / stride - 1) / 2)) + 1
+    box = (side, side)
+    chosen_sum = cv2.boxFilter(chosen_cost, -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    mean_sum = cv2.boxFilter(window_mean, -1, box, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    passed = chosen_sum < max_cost_ratio * mean_sum
+    row_repeats = np.full(n_rows, stride)
+    row_repeats[-1] = height - (n_rows - 1) * stride
+    col_repeats = np.full(n_cols, stride)
+    col_repeats[-1] = width - (n_cols - 1) * stride
+    return np.repeat(np.repeat(passed, row_repeats, axis=0), col_repeats, axis=1)
 
 
 def _match_opencv(left, right, rounded, allowed, *, half_width, block_size, margin,
-                  uniqueness, lr_tolerance, subpixel):
+                  uniqueness, lr_tolerance, subpixel, census_block_size, presmooth_sigma,
+                  max_cost_ratio, evidence_window, evidence_stride):
     """StereoSGBM restricted to the seeded windows, one call per constant-prior rectangle.
 
     For a rectangle of rounded prior ``p`` the right image is shifted by
@@ -762,17 +1028,20 @@ def _match_opencv(left, right, rounded, allowed, *, half_width, block_size, marg
     ``0 .. n - 1`` (``n`` = ``2 half_width + 1`` rounded up to 16) are the
     absolute disparities ``d0 .. d0 + n - 1``; ``n`` columns are added on the
     left of each crop because StereoSGBM leaves its first ``n`` columns
-    without a disparity, and ``margin`` rows and columns round it.  Images
-    are padded by edge replication; any disparity whose right pixel falls
-    off the image, or outside ``lowest + 0.5 .. highest - 0.5`` (the window,
-    less its edges, as test (i) of the numpy backend; down to 0 where the
-    window is clipped at 0), is rejected.
+    without a disparity (and computes no cost there), and ``margin`` rows
+    and columns round it.  Images are padded by edge replication; any
+    disparity whose right pixel falls off the image, or outside
+    ``lowest + 0.5 .. highest - 0.5`` (the window, less its edges, as test
+    (i) of the numpy backend; down to 0 where the window is clipped at 0),
+    is rejected.  Then the evidence test (iii) runs on a lattice
+    (:func:`_evidence_on_lattice`) unless ``max_cost_ratio`` is None.
 
     Cost: one call per rectangle; time scales as the sum over rectangles of
-    ``(h + 2 margin) (w + 2 margin) n`` cost evaluations (StereoSGBM computes
-    none in its first ``n`` columns), independent of the scene's disparity
-    range.  A prior that is not piecewise constant gives one rectangle per
-    run of equal values, which is correct but slow.
+    ``(h + 2 margin) (w + 2 margin) n`` cost evaluations, independent of
+    the scene's disparity range, plus ``H W (2 half_width + 1) / stride^2``
+    census Hamming distances for the evidence test.  A prior that is not
+    piecewise constant gives one rectangle per run of equal values, which
+    is correct but slow.
     """
     height, width = left.shape
     left = np.asarray(left)
@@ -781,8 +1050,12 @@ def _match_opencv(left, right, rounded, allowed, *, half_width, block_size, marg
         left = np.clip(np.rint(left), 0, 255).astype(np.uint8)
         right = np.clip(np.rint(right), 0, 255).astype(np.uint8)
     n_disp = 16 * int(np.ceil((2 * half_width + 1) / 16))
-    rectangles = _constant_prior_rectangles(rounded, allowed)
-    reach = max(abs(p) for *_, p in rectangles) + half_width
+    # Rectangles of allowed pixels and one prior, trimmed to the columns whose
+    # clipped window 0 .. col is not empty (p - half_width <= col, p + half_width >= 0).
+    rectangles = [(r0, r1, max(c0, p - half_width), c1, p)
+                  for r0, r1, c0, c1, p in _constant_prior_rectangles(rounded, allowed)
+                  if p + half_width >= 0 and max(c0, p - half_width) < c1]
+    reach = max((abs(p) for *_, p in rectangles), default=0) + half_width
     pad = n_disp + margin + reach + 1
     left_p = cv2.copyMakeBorder(left, 0, 0, pad, pad, cv2.BORDER_REPLICATE)
     right_p = cv2.copyMakeBorder(right, 0, 0, pad, pad, cv2.BORDER_REPLICATE)
@@ -792,39 +1065,48 @@ def _match_opencv(left, right, rounded, allowed, *, half_width, block_size, marg
         disp12MaxDiff=max(int(np.ceil(lr_tolerance)), 0),
         uniquenessRatio=int(round(100 * uniqueness)), speckleWindowSize=0, speckleRange=0)
     disparity = np.full((height, width), np.nan, dtype=np.float32)
-    valid = np.zeros((height, width), dtype=bool)
     searched_min = np.full((height, width), -1, dtype=np.int32)
     searched_max = np.full((height, width), -1, dtype=np.int32)
     computed_min = np.full((height, width), -1, dtype=np.int32)
     computed_max = np.full((height, width), -1, dtype=np.int32)
     evaluations = 0
     for r0, r1, c0, c1, p in rectangles:
-        # the window per column, clipped so that the right pixel (r, c - d) exists
-        cols = np.arange(c0, c1)
-        lowest = max(p - half_width, 0)
-        highest = np.minimum(p + half_width, cols)
-        active = lowest <= highest
-        if not active.any():
-            continue
         d0 = p - half_width
         top, bottom = max(r0 - margin, 0), min(r1 + margin, height)
         x0, x1 = c0 - margin - n_disp, min(c1 + margin, width)
-        crop_left = np.ascontiguousarray(left_p[top:bottom, x0 + pad:x1 + pad])
-        crop_right = np.ascontiguousarray(right_p[top:bottom, x0 - d0 + pad:x1 - d0 + pad])
-        fixed_point = matcher.compute(crop_left, crop_right)[r0 - top:r1 - top, c0 - x0:c1 - x0]
+        fixed_point = matcher.compute(left_p[top:bottom, x0 + pad:x1 + pad],
+                                      right_p[top:bottom, x0 - d0 + pad:x1 - d0 + pad])
+        fixed_point = fixed_point[r0 - top:r1 - top, c0 - x0:c1 - x0]
         # StereoSGBM computes costs only from column n_disp on (the padding has none)
         evaluations += (bottom - top) * max(x1 - x0 - n_disp, 0) * n_disp
-        values = fixed_point.astype(np.float32) / 16.0 + d0  # 4 fractional bits
-        if not subpixel:
-            values = np.rint(values)
-        low_limit = lowest + 0.5 if lowest > 0 else 0.0
-        ok = (fixed_point >= 0) & active & (values >= low_limit) & (values <= highest - 0.5)
-        disparity[r0:r1, c0:c1] = np.where(ok, values, np.nan)
-        valid[r0:r1, c0:c1] = ok
-        searched_min[r0:r1, c0:c1] = np.where(active, lowest, -1)
-        searched_max[r0:r1, c0:c1] = np.where(active, highest, -1)
-        computed_min[r0:r1, c0:c1] = np.where(active, d0, -1)
-        computed_max[r0:r1, c0:c1] = np.where(active, d0 + n_disp - 1, -1)
+        # The window per column, clipped so that the right pixel (r, c - d)
+        # exists; accepted: lowest + 0.5 (0 where clipped at 0) .. highest - 0.5,
+        # tested on the 4-fractional-bit output relative to d0.
+        lowest = max(p - half_width, 0)
+        highest = np.minimum(p + half_width, np.arange(c0, c1))
+        if subpixel:
+            low16 = 16 * (lowest - d0) + 8 if lowest > 0 else max(-16 * d0, 0)
+            high16 = 16 * (highest - d0) - 8
+            if highest[0] == highest[-1]:
+                high16 = int(high16[0])
+            ok = (fixed_point >= low16) & (fixed_point <= high16)
+            values = fixed_point * np.float32(1 / 16) + np.float32(d0)
+        else:
+            values = np.rint(fixed_point * np.float32(1 / 16)) + np.float32(d0)
+            ok = ((fixed_point >= 0) & (values >= (lowest + 0.5 if lowest > 0 else 0.0))
+                  & (values <= highest - 0.5))
+        disparity[r0:r1, c0:c1] = np.where(ok, values, np.float32(np.nan))
+        searched_min[r0:r1, c0:c1] = lowest
+        searched_max[r0:r1, c0:c1] = highest
+        computed_min[r0:r1, c0:c1] = d0
+        computed_max[r0:r1, c0:c1] = d0 + n_disp - 1
+    valid = ~np.isnan(disparity)
+    if max_cost_ratio is not None and valid.any():
+        valid &= _evidence_on_lattice(left, right, disparity, searched_min, searched_max,
+                                      block_size=census_block_size, presmooth_sigma=presmooth_sigma,
+                                      evidence_window=evidence_window,
+                                      max_cost_ratio=max_cost_ratio, stride=evidence_stride)
+        disparity[~valid] = np.nan
     return MatchResult(
         disparity=disparity,
         valid=valid,

@@ -250,7 +250,10 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
         StereoSGBM call of the opencv backend.
     backends : sequence of {"numpy", "opencv"}
         Backends of :func:`vsrlib.matching.match_seeded` to run, each a row
-        ``"seeded_<backend>"``.
+        ``"seeded_<backend>"`` ("opencv" is the matcher's default: StereoSGBM
+        per constant-prior rectangle with the lattice evidence test).  The
+        baseline is :func:`sgbm_full_range` with the same block size and
+        P1/P2 convention and OpenCV's usual uniqueness 10 and speckle filter.
     grid : (2,) tuple of int
         Focus grid ``(rows, cols)`` for :func:`coarse_prior_from_truth`.
     bin_px : float, px

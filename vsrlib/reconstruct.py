@@ -42,21 +42,19 @@ Filtering the stereo output before merging
 The seeded matcher is accurate inside surfaces, but at depth edges a few pixels take
 the disparity of the neighbouring surface (foreground fattening) and the map would
 place barrel depths on wall directions. Before merging, a pixel is dropped when it
-lies within ``edge_margin_px`` (6) of a pixel without disparity or of a disparity jump
-larger than ``disparity_jump_px`` (1.5 px) between 4-neighbours
-(:func:`reliable_stereo_points`); a slanted surface (the table top changes by 0.9 px
-of disparity per row at 17.5 mm) is kept. The rule uses the disparity map alone.
-Measured against the scene's depths on the lab scene after the first fixation (seed
-0), it removes 15 % of the
-full-grid pixels and takes their errors over 1 % from 3.3 % of the pixels to none
-(mean absolute error 0.61 % to 0.16 %); in the paper's rectangle mode it removes 16 %
-and the errors over 1 % from 0.23 % to none. Each kept point's confidence is the share
-of kept pixels in its 5 x 5 neighbourhood, so the interior of a patch outweighs its
-fringes in the merge.
+lies within ``edge_margin_px`` (6) of a region without disparity (holes of up to
+``max_hole_px``, 64 pixels, whose rim fits one plane do not count) or of a disparity jump: a
+step between 4-neighbours that departs by more than ``disparity_jump_px`` (3 px) from
+the median step along its line (:func:`reliable_stereo_points`). A slanted surface is
+kept however steep (the table top changes by 0.9 px of disparity per row at 17.5 mm,
+and its foreshortened texture leaves scattered holes and +-1 px noise), a step onto
+another surface is not. The rule uses the disparity map alone. Each kept point's
+confidence is the share of kept pixels in its 5 x 5 neighbourhood, so the interior of
+a patch outweighs its fringes in the merge.
 
 Keeping the scan productive
 ---------------------------
-Three rules make the map grow outward as Section 6.3 describes ("The algorithm proceeds
+Four rules make the map grow outward as Section 6.3 describes ("The algorithm proceeds
 in this fashion, incrementally building up the global surface map"), none tied to a
 scene:
 
@@ -70,12 +68,17 @@ scene:
   much as possible of the currently unknown part of the visual field"): candidates are
   ranked by f + k4 (1 - U), U the unmapped share of the in-field directions in the
   view at 17.5 mm about the new viewing direction
-  (:func:`vsrlib.targets.unmapped_view_fraction`). The paper's three terms are logged
+  (:func:`vsrlib.targets.unmapped_view_fraction`; in the full-grid mode U counts the
+  unknown, not hidden and not searched, directions as a share of the whole view,
+  :data:`DEFAULT_UNMAPPED_PER`). The paper's three terms are logged
   unchanged (``f``, ``term_range``, ``term_current``, ``term_first``), beside
   ``unmapped_fraction``, ``term_unmapped`` and the ``score`` ranked by.
 * **The step past the edge scales with the patch**: the paper's 1 deg for its narrow
   rectangle patches, half the view at 17.5 mm in the full-grid mode, whose patches span
   most of the view (:data:`DEFAULT_STEPS_RAD`).
+* **A failed fixation is replaced** (``max_fixation_retries``): when Step 2 finds no
+  agreement of the focus ranges at a target, the next target f ranks is fixated within
+  the same fixation, as the paper's system would move on to another point.
 
 Directions already searched
 ---------------------------
@@ -108,13 +111,14 @@ from . import fixation as fixmod
 from .calibration import LensCalibration
 from .head import MotorLimitError, camera2home
 from .stereo import LocalSurface, estimate_local_surface
+from .seed_hypotheses import local_census_cost
 from .surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
                           line_of_sight_blocked, patch_from_camera_points, predict_occlusion)
 from .targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
                       WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, select_target)
 
 __all__ = [
-    "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_K4", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
+    "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_K4", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
     "LOG_COLUMNS", "OCCLUSION_COLUMNS", "MapCheck", "Reconstruction", "reliable_stereo_points",
     "patch_from_local_surface", "searched_without_estimate", "map_occlusion_check", "field_mapped_fraction",
     "reconstruct",
@@ -128,6 +132,14 @@ DEFAULT_STEPS_RAD = {"paper": DEFAULT_STEP_RAD, "full_grid": WIDE_VIEW_HALF_WIDT
 narrow rectangle patches; half the field of view at 17.5 mm (10.7 deg) in the full-grid
 mode, whose patches span most of the view, so that the new view is centred on the
 border and half of it is new."""
+
+DEFAULT_UNMAPPED_PER = {"paper": "field", "full_grid": "view"}
+"""Criterion 8's normalisation by mode (see :func:`vsrlib.targets.unmapped_view_fraction`).
+The full-grid mode's wide patches cover most of a view, so it counts how much of the
+unknown field a view would uncover ('view'): a view hanging half below the field counts
+for half, and the views tile the field's height. The paper mode keeps 'field' (its
+narrow patches grow from the border whatever the view holds)."""
+
 DEFAULT_K4 = 2.0
 """Default weight (dimensionless) of the criterion-8 term k4 (1 - U) added to f for
 ranking (:func:`vsrlib.targets.select_target`): a view with 10 % more unknown in-field
@@ -148,7 +160,7 @@ LOG_COLUMNS = (
     "target_x_m", "target_y_m", "target_z_m", "target_azimuth_deg", "target_elevation_deg", "target_range_m",
     "prediction_method", "border_azimuth_deg", "border_elevation_deg", "step_deg",
     "f", "term_range", "term_current", "term_first", "unmapped_fraction", "term_unmapped", "score",
-    "selections",
+    "selections", "fixation_retries",
     "fixation_x_m", "fixation_y_m", "fixation_z_m", "fixation_azimuth_deg", "fixation_elevation_deg",
     "fixation_range_m", "pan_deg", "tilt_deg", "vergence_deg",
     "focus_range_left_m", "focus_range_right_m", "vergence_range_left_m", "vergence_range_right_m",
@@ -199,15 +211,100 @@ def _options(name: str, value) -> dict:
 
 
 # ------------------------------------------------------------------- stereo -> patch
+def _jumps(step: np.ndarray, *, axis: int, threshold: float, span: int = 7) -> np.ndarray:
+    """Disparity steps between neighbours that depart from the surface's own slope.
+
+    ``step`` holds the differences between neighbours along ``axis``; the local slope is
+    their median over ``span`` neighbours along the same axis, so a steeply slanted but
+    smooth surface (the table top: about 0.9 px per row) is not an edge, while a step
+    onto another surface is. NaN steps (next to a pixel without disparity) are not
+    jumps: the caller treats pixels without disparity as edges anyway.
+    """
+    finite = np.isfinite(step)
+    size = [1, 1]
+    size[axis] = span
+    slope = ndimage.median_filter(np.where(finite, step, 0.0), size=tuple(size), mode="nearest")
+    return finite & (np.abs(np.where(finite, step, 0.0) - slope) > threshold)
+
+
+FAILED_REGION_MIN_PX = 500
+"""Size (pixels) from which a region searched in vain gets the wide ``failed_margin_px``."""
+
+
+def _pinholes(missing: np.ndarray, disparity: np.ndarray, *, max_hole_px: int, tolerance: float) -> np.ndarray:
+    """Pixels of small holes that lie inside one smooth surface, (H, W) bool.
+
+    A hole (a 4-connected component of ``missing`` of at most ``max_hole_px`` pixels,
+    off the image border) is a pinhole when the disparities round it (its 8-neighbours
+    with a disparity) fit one plane ``d = a + b row + c col`` to within ``tolerance``
+    px: a slanted surface with a foreshortened texture leaves many such holes. A hole
+    between two surfaces (at a depth edge, say a barrel's rim over the wall behind) has
+    both round it and fits no plane, so it stays an edge.
+    """
+    labels, n = ndimage.label(missing)
+    out = np.zeros(missing.shape, bool)
+    if n == 0:
+        return out
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    small = sizes <= max_hole_px
+    small[0] = False
+    small[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = False
+    if not small.any():
+        return out
+    # each disparity pixel next to a small hole belongs to the ring of (one of) its holes
+    ring_label = ndimage.grey_dilation(np.where(small[labels], labels, 0), size=(3, 3))
+    ring = np.isfinite(disparity) & (ring_label > 0)
+    lab = ring_label[ring]
+    rows, cols = np.nonzero(ring)
+    d = disparity[ring]
+    count = np.bincount(lab, minlength=n + 1).astype(float)
+    safe = np.maximum(count, 1.0)
+    # centred coordinates per hole keep the 3 x 3 normal equations well conditioned
+    r = rows - (np.bincount(lab, rows, n + 1) / safe)[lab]
+    c = cols - (np.bincount(lab, cols, n + 1) / safe)[lab]
+
+    def total(values):
+        return np.bincount(lab, values, n + 1)
+
+    A = np.stack([np.stack([count, total(r), total(c)], -1),
+                  np.stack([total(r), total(r * r), total(r * c)], -1),
+                  np.stack([total(c), total(r * c), total(c * c)], -1)], -2)
+    b = np.stack([total(d), total(r * d), total(c * d)], -1)
+    fit = (count >= 6) & small & (np.abs(np.linalg.det(A)) > 1e-6)
+    coef = np.zeros((n + 1, 3))
+    coef[fit] = np.linalg.solve(A[fit], b[fit][..., None])[..., 0]
+    residual = np.abs(d - (coef[lab, 0] + coef[lab, 1] * r + coef[lab, 2] * c))
+    worst = np.zeros(n + 1)
+    np.maximum.at(worst, lab, residual)
+    pinhole = fit & (worst <= tolerance)
+    return pinhole[labels]
+
+
 def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int = 6,
-                           disparity_jump_px: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+                           disparity_jump_px: float = 3.0, max_hole_px: int = 64,
+                           failed_margin_px: int = 14,
+                           max_local_cost_ratio: float | None = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Stereo pixels safe to merge, and their confidence.
 
     A pixel is dropped when it lies within ``edge_margin_px`` (city-block distance)
-    of a pixel without disparity or of a disparity jump larger than
-    ``disparity_jump_px`` between two 4-neighbours: at depth edges the matcher gives
-    a few pixels the disparity of the neighbouring surface. The confidence of a kept
-    pixel is the share of kept pixels in its 5 x 5 neighbourhood (0..1).
+    of a region without disparity or of a disparity jump between two 4-neighbours:
+    at depth edges the matcher gives a few pixels the disparity of the neighbouring
+    surface. A jump is a step that departs by more than ``disparity_jump_px`` from the
+    median step of the 7 neighbours along the same line, so that a smooth surface
+    however slanted is kept (the table top changes by about 0.9 px per row at 17.5 mm).
+    Holes of at most ``max_hole_px`` pixels whose surrounding disparities fit one plane
+    (within ``disparity_jump_px``) are not regions without disparity: a foreshortened
+    texture (the table top again) leaves many such pinholes, and dilating each would
+    erase the surface; a hole between two surfaces fits no plane and stays an edge.
+    Next to pixels the matcher searched and left without disparity the margin is the
+    wider ``failed_margin_px``: that is where a surface whose true disparity lay outside
+    the window meets the one matched, and the matcher's smoothness carries the matched
+    surface's disparity up to a dozen pixels across the boundary (measured at the
+    barrel's rim over the wall in a paper-mode patch). Last, a pixel is dropped when the
+    census cost of its match, averaged over 9 x 9 pixels, exceeds
+    ``max_local_cost_ratio`` times that of the disparities 9 px either side (a wrong
+    surface carried over matches no better than chance). The confidence of a kept pixel
+    is the share of kept pixels in its 5 x 5 neighbourhood (0..1).
 
     Parameters
     ----------
@@ -216,7 +313,16 @@ def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int =
     edge_margin_px : int, px
         0 keeps every valid pixel.
     disparity_jump_px : float, px
-        Largest disparity change between 4-neighbours inside one surface.
+        Largest departure of a step between 4-neighbours from the local median step
+        inside one surface.
+    max_hole_px : int, px
+        Largest hole (pixels, 4-connected) that may count as a pinhole inside one
+        surface rather than an edge; 0 treats every pixel without disparity as an edge.
+    failed_margin_px : int, px
+        Margin, along the rows, round regions of at least
+        :data:`FAILED_REGION_MIN_PX` pixels searched in vain.
+    max_local_cost_ratio : float or None
+        The local matching-cost test; None skips it.
 
     Returns
     -------
@@ -233,29 +339,54 @@ def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int =
         raise TypeError(f"local_surface must be a vsrlib.stereo.LocalSurface, got {type(local_surface).__name__}")
     edge_margin_px = _int_option("edge_margin_px", edge_margin_px, minimum=0, maximum=100)
     disparity_jump_px = _float_option("disparity_jump_px", disparity_jump_px, lo=0.0, lo_open=True)
+    max_hole_px = _int_option("max_hole_px", max_hole_px, minimum=0, maximum=1_000_000)
+    failed_margin_px = _int_option("failed_margin_px", failed_margin_px, minimum=0, maximum=100)
+    if max_local_cost_ratio is not None:
+        max_local_cost_ratio = _float_option("max_local_cost_ratio", max_local_cost_ratio, lo=0.0, lo_open=True)
     valid = np.asarray(local_surface.valid, bool) & np.all(np.isfinite(local_surface.P_left), axis=2)
     if edge_margin_px == 0:
         keep = valid.copy()
     else:
         disparity = np.where(valid, np.asarray(local_surface.disparity, float), np.nan)
         edge = ~valid
-        with np.errstate(invalid="ignore"):
-            # NaN differences (next to a pixel without disparity) are not jumps: ~valid covers them
-            jump_rows = np.abs(np.diff(disparity, axis=0)) > disparity_jump_px
-            jump_cols = np.abs(np.diff(disparity, axis=1)) > disparity_jump_px
+        if max_hole_px > 0:
+            edge &= ~_pinholes(edge, disparity, max_hole_px=max_hole_px, tolerance=disparity_jump_px)
+        match = local_surface.match
+        searched = (np.asarray(match.searched_min) >= 0 if match is not None
+                    else np.isfinite(np.asarray(local_surface.prior, float)))
+        failed = edge & searched
+        if failed.any():
+            # only wide failures: a surface whose disparity lay outside the window, not a
+            # textureless patch or a cluster of pinholes
+            labels, n = ndimage.label(failed)
+            failed &= (np.bincount(labels.ravel(), minlength=n + 1) >= FAILED_REGION_MIN_PX)[labels] & (labels > 0)
+        jump_rows = _jumps(np.diff(disparity, axis=0), axis=0, threshold=disparity_jump_px)
+        jump_cols = _jumps(np.diff(disparity, axis=1), axis=1, threshold=disparity_jump_px)
         edge[:-1] |= jump_rows
         edge[1:] |= jump_rows
         edge[:, :-1] |= jump_cols
         edge[:, 1:] |= jump_cols
         near_edge = ndimage.binary_dilation(edge, iterations=edge_margin_px)
+        if failed_margin_px > edge_margin_px and failed.any():
+            # along the epipolar lines only: the matcher's disparities spread along them
+            near_edge |= ndimage.binary_dilation(failed, structure=np.ones((1, 3), bool),
+                                                 iterations=failed_margin_px)
         keep = valid & ~near_edge
+    if max_local_cost_ratio is not None and keep.any():
+        disparity = np.where(keep, np.asarray(local_surface.disparity, float), np.nan)
+        cost = local_census_cost(local_surface.left, local_surface.right, disparity, box=9)
+        chance = 0.5 * (local_census_cost(local_surface.left, local_surface.right, disparity + 9.0, box=9)
+                        + local_census_cost(local_surface.left, local_surface.right, disparity - 9.0, box=9))
+        with np.errstate(invalid="ignore"):
+            # where a shifted match falls off the image (inf) the test has no chance level: keep
+            keep &= ~(np.isfinite(chance) & (cost > max_local_cost_ratio * chance))
     confidence = ndimage.uniform_filter(keep.astype(float), size=5, mode="constant")
     confidence = np.where(keep, np.clip(confidence, 0.0, 1.0), 0.0)
     return keep, confidence
 
 
 def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, edge_margin_px: int = 6,
-                             disparity_jump_px: float = 1.5):
+                             disparity_jump_px: float = 3.0, max_hole_px: int = 64):
     """A home-frame :class:`~vsrlib.surface_map.SurfacePatch` from a local surface.
 
     The reliable pixels (:func:`reliable_stereo_points`) of the left-camera point
@@ -270,7 +401,7 @@ def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, edge
         Points in the patch.
     """
     keep, confidence = reliable_stereo_points(local_surface, edge_margin_px=edge_margin_px,
-                                              disparity_jump_px=disparity_jump_px)
+                                              disparity_jump_px=disparity_jump_px, max_hole_px=max_hole_px)
     if not keep.any():
         return None, 0
     patch = _patch(local_surface, confidence, fixation=fixation)
@@ -636,6 +767,7 @@ def _empty_row(k: int) -> dict:
     row = dict.fromkeys(LOG_COLUMNS, math.nan)
     row.update(fixation=k, success=False, reason="", target_source="", prediction_method="",
                occlusion_detected_by="", attempts=0, occlusions_focus=0, occlusions_map=0, selections=0,
+               fixation_retries=0,
                cells_occluded=0, cells_searched=0, candidates_avoided=0, candidates_line_of_sight=0,
                patch_points_matched=0, patch_points=0,
                cells_new=0, cells_merged=0, cells_replaced=0, cells_rejected=0, unproductive=False, map_cells=0,
@@ -699,13 +831,16 @@ def _fill_record(row: dict, record) -> None:
 def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mode: str = "paper",
                 field=FIELD_OF_INTEREST_RAD, k1: float = DEFAULT_K1_PER_M, k2: float = DEFAULT_K2_PER_RAD,
                 k3: float = DEFAULT_K3_PER_RAD, step: float | None = None, start="left_centre",
-                surface_map: SurfaceMap | None = None, max_map_retries: int = 4,
+                surface_map: SurfaceMap | None = None, max_map_retries: int = 4, max_fixation_retries: int = 2,
                 exclude_radius: float = math.radians(0.75), clearance: float = math.radians(1.1),
                 complete_fraction: float = 0.98, k4: float = DEFAULT_K4,
                 min_new_cells: int = DEFAULT_MIN_NEW_CELLS,
                 unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD,
-                edge_margin_px: int = 6, disparity_jump_px: float = 1.5, fixation_options: dict | None = None,
-                stereo_options: dict | None = None, progress: bool = True) -> Reconstruction:
+                edge_margin_px: int = 6, disparity_jump_px: float = 3.0, max_hole_px: int = 64,
+                failed_margin_px: int = 14, max_local_cost_ratio: float | None = 0.5,
+                fixation_options: dict | None = None,
+                stereo_options: dict | None = None, unmapped_per: str | None = None,
+                progress: bool = True) -> Reconstruction:
     """Run the surface-reconstruction algorithm of Section 5 on a head.
 
     Parameters
@@ -744,6 +879,10 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         How many times a target the map shows hidden from the right camera is
         replaced (each retry excludes the hidden direction and steps one ``step``
         further past the border) before the fixation is given up.
+    max_fixation_retries : int
+        How many times a fixation that fails (Step 2: no focus range agreement, a target
+        past the travel limits) is replaced by the next target f(P) ranks, within the
+        same fixation, before it is logged as failed. The first fixation is not retried.
     exclude_radius : float, rad
         Targets within this angle of a direction tried before (a target or a fixation
         point, or a target the map showed hidden) are not chosen again.
@@ -765,13 +904,19 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         0 turns this off.
     unproductive_radius : float, rad
         Default :data:`DEFAULT_UNPRODUCTIVE_RADIUS_RAD` (half the view at 17.5 mm).
-    edge_margin_px, disparity_jump_px :
+    edge_margin_px, disparity_jump_px, max_hole_px, failed_margin_px, max_local_cost_ratio :
         Filtering of the stereo output before merging, see
         :func:`reliable_stereo_points`.
     fixation_options : dict, optional
         Passed to :func:`vsrlib.fixation.fixate` (e.g. ``focus_options``).
     stereo_options : dict, optional
-        Passed to :func:`vsrlib.stereo.estimate_local_surface` (e.g. ``half_width``).
+        Passed to :func:`vsrlib.stereo.estimate_local_surface` (e.g. ``half_width``);
+        ``right_grid`` defaults to False here: no step of the loop reads the right
+        image's focus grid, and it costs 11 full frames per fixation.
+    unmapped_per : {'field', 'view'}, optional
+        Normalisation of criterion 8's unmapped share U (see
+        :func:`vsrlib.targets.unmapped_view_fraction`); default :data:`DEFAULT_UNMAPPED_PER`
+        for the mode ('field').
     progress : bool
         Show a tqdm progress bar (on stderr).
 
@@ -810,19 +955,31 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         step = DEFAULT_STEPS_RAD[mode]
     step = _float_option("step", step, lo=0.0, lo_open=True, hi=math.radians(20.0))
     k4 = _float_option("k4", k4)
+    if unmapped_per is None:
+        unmapped_per = DEFAULT_UNMAPPED_PER[mode]
+    if unmapped_per not in ("field", "view"):
+        raise ValueError(f"unmapped_per must be 'field' or 'view', got {unmapped_per!r}")
     min_new_cells = _int_option("min_new_cells", min_new_cells, minimum=0, maximum=10_000_000)
     unproductive_radius = _float_option("unproductive_radius", unproductive_radius, hi=math.radians(45.0))
     max_map_retries = _int_option("max_map_retries", max_map_retries, minimum=0, maximum=50)
+    max_fixation_retries = _int_option("max_fixation_retries", max_fixation_retries, minimum=0, maximum=20)
     exclude_radius = _float_option("exclude_radius", exclude_radius, hi=math.radians(20.0))
     clearance = _float_option("clearance", clearance, hi=math.radians(10.0))
     complete_fraction = _float_option("complete_fraction", complete_fraction, lo=0.0, lo_open=True, hi=1.0)
     _int_option("edge_margin_px", edge_margin_px, minimum=0, maximum=100)
     _float_option("disparity_jump_px", disparity_jump_px, lo=0.0, lo_open=True)
+    _int_option("max_hole_px", max_hole_px, minimum=0, maximum=1_000_000)
+    _int_option("failed_margin_px", failed_margin_px, minimum=0, maximum=100)
+    if max_local_cost_ratio is not None:
+        _float_option("max_local_cost_ratio", max_local_cost_ratio, lo=0.0, lo_open=True)
     fixation_options = _options("fixation_options", fixation_options)
     stereo_options = _options("stereo_options", stereo_options)
     for key in ("fixation_point_home", "mode"):
         if key in stereo_options:
             raise ValueError(f"stereo_options must not set {key!r}: reconstruct sets it")
+    # no step of the loop reads the right image's focus grid (the paper derives it, Section
+    # 6.3, but its rules use the left one), and it costs a sweep of full frames per fixation
+    stereo_options = {"right_grid": False, **stereo_options}
     if not isinstance(calibration, LensCalibration):
         raise TypeError(f"calibration must be a vsrlib.calibration.LensCalibration, got {type(calibration).__name__}")
     if isinstance(start, str):
@@ -846,11 +1003,15 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     parameters = {"fixations": fixations, "mode": mode, "field_rad": list(bounds), "k1_per_m": float(k1),
                   "k2_per_rad": float(k2), "k3_per_rad": float(k3), "step_rad": step,
                   "start": start if isinstance(start, str) else np.asarray(start).tolist(),
-                  "max_map_retries": max_map_retries, "exclude_radius_rad": exclude_radius,
+                  "max_map_retries": max_map_retries, "max_fixation_retries": max_fixation_retries,
+                  "exclude_radius_rad": exclude_radius,
                   "clearance_rad": clearance, "complete_fraction": complete_fraction, "k4": float(k4),
                   "min_new_cells": min_new_cells, "unproductive_radius_rad": unproductive_radius,
                   "edge_margin_px": edge_margin_px, "disparity_jump_px": float(disparity_jump_px),
-                  "fixation_options": fixation_options, "stereo_options": stereo_options}
+                  "max_hole_px": max_hole_px, "failed_margin_px": failed_margin_px,
+                  "max_local_cost_ratio": max_local_cost_ratio,
+                  "fixation_options": fixation_options, "stereo_options": stereo_options,
+                  "unmapped_per": unmapped_per}
     half_width = stereo_options.get("half_width", 6)
     run = Reconstruction(maps=[], log=pd.DataFrame(columns=list(LOG_COLUMNS)),
                          occlusions=pd.DataFrame(columns=list(OCCLUSION_COLUMNS)), records=[], surfaces=[],
@@ -873,72 +1034,88 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
             t0 = time.perf_counter()
             frames0 = device.frames_grabbed
             row = _empty_row(k)
-            prediction = choice = None
+            stop = False
             row_checks: list = []
-            target = None
-            if k == 1:
-                target = start
-                row["target_source"] = "left_centre" if isinstance(start, str) else "given"
-            else:
-                if field_mapped_fraction(current_map, bounds) >= complete_fraction:
-                    run.stop_reason = f"the field of interest is mapped ({complete_fraction:.0%} of its cells)"
-                    break
-                # Step 1: the occlusion regions of Figure 3, seen from the last stereo pair, and the
-                # directions stereo searched in vain are not chosen; then the minimum of f(P)
-                if last_pair is not None:
-                    prediction = predict_occlusion(current_map, *last_pair[1:])
-                avoid = searched & ~current_map.mapped
-                row["cells_searched"] = int(np.count_nonzero(avoid))
-                if prediction is not None:
-                    row["cells_occluded"] = int(np.count_nonzero(prediction.occluded))
-                    avoid |= prediction.occluded
-                this_step = step
-                for selection in range(1, max_map_retries + 2):
-                    choice = select_target(current_map, current, run.first_fixation_home, k1=k1, k2=k2, k3=k3,
-                                           step=this_step, field=bounds, occlusion=avoid,
-                                           exclude_home=np.array(excluded) if excluded else None,
-                                           exclude_radius=np.array(excluded_radii) if excluded else exclude_radius,
-                                           k4=k4)
-                    if not choice:
+            for fixation_try in range(1 + (max_fixation_retries if k > 1 else 0)):
+                prediction = choice = None
+                target = None
+                if k == 1:
+                    target = start
+                    row["target_source"] = "left_centre" if isinstance(start, str) else "given"
+                else:
+                    if field_mapped_fraction(current_map, bounds) >= complete_fraction:
+                        run.stop_reason = f"the field of interest is mapped ({complete_fraction:.0%} of its cells)"
+                        stop = True
                         break
-                    _fill_choice(row, choice, this_step, selection)
-                    _fill_target(row, choice.target_home)
-                    try:
-                        check = map_occlusion_check(device, calibration, current_map, choice.target_home,
-                                                    clearance=clearance, focus_options=focus_options)
-                    except MotorLimitError:
+                    # Step 1: the occlusion regions of Figure 3, seen from the last stereo pair, and the
+                    # directions stereo searched in vain are not chosen; then the minimum of f(P)
+                    if last_pair is not None:
+                        prediction = predict_occlusion(current_map, *last_pair[1:])
+                    avoid = searched & ~current_map.mapped
+                    row["cells_searched"] = int(np.count_nonzero(avoid))
+                    if prediction is not None:
+                        row["cells_occluded"] = int(np.count_nonzero(prediction.occluded))
+                        avoid |= prediction.occluded
+                    this_step = step
+                    for selection in range(1, max_map_retries + 2):
+                        choice = select_target(current_map, current, run.first_fixation_home, k1=k1, k2=k2, k3=k3,
+                                               step=this_step, field=bounds, occlusion=avoid,
+                                               exclude_home=np.array(excluded) if excluded else None,
+                                               exclude_radius=np.array(excluded_radii) if excluded else exclude_radius,
+                                               k4=k4, unmapped_per=unmapped_per)
+                        if not choice:
+                            break
+                        _fill_choice(row, choice, this_step, selection)
+                        _fill_target(row, choice.target_home)
+                        try:
+                            check = map_occlusion_check(device, calibration, current_map, choice.target_home,
+                                                        clearance=clearance, focus_options=focus_options)
+                        except MotorLimitError:
+                            excluded.append(np.asarray(choice.target_home, float))
+                            excluded_radii.append(exclude_radius)
+                            continue
+                        row_checks.append(check)
+                        row["frames_map_check"] += check.frames
+                        if not check.blocked:
+                            # fixate the surface the left camera found there (its focus range)
+                            target = check.seen_point_home if check.seen_point_home is not None else choice.target_home
+                            break
+                        # Section 6.3: the map shows the point hidden before the right camera is
+                        # focused; exclude it and rotate further past the edge
+                        row["occlusions_map"] += 1
+                        occlusion_rows.append(_occlusion_row(k, "map", check.blocked_side, check.occluded_point_home,
+                                                             check.blocking_point_home, choice.target_home))
                         excluded.append(np.asarray(choice.target_home, float))
                         excluded_radii.append(exclude_radius)
-                        continue
-                    row_checks.append(check)
-                    row["frames_map_check"] += check.frames
-                    if not check.blocked:
-                        # fixate the surface the left camera found there (its focus range)
-                        target = check.seen_point_home if check.seen_point_home is not None else choice.target_home
-                        break
-                    # Section 6.3: the map shows the point hidden before the right camera is
-                    # focused; exclude it and rotate further past the edge
-                    row["occlusions_map"] += 1
-                    occlusion_rows.append(_occlusion_row(k, "map", check.blocked_side, check.occluded_point_home,
-                                                         check.blocking_point_home, choice.target_home))
-                    excluded.append(np.asarray(choice.target_home, float))
-                    excluded_radii.append(exclude_radius)
-                    # (select_target accepts steps up to 20 deg; the hidden target is excluded anyway)
-                    this_step = min(this_step + step, math.radians(20.0))
-                if target is None:
-                    if row_checks or row["occlusions_map"]:
-                        row["reason"] = (f"no target visible to both cameras: the map hid {row['occlusions_map']} "
-                                         f"target(s) in {max_map_retries + 1} selection(s)")
-                    else:
-                        run.stop_reason = f"no target left: {choice.reason if choice is not None else 'none'}"
-                        break
-            record = None
-            if target is not None:
-                # Step 2: exploratory fixation (focus, vergence, occlusion by focus, registration)
-                try:
-                    record = fixmod.fixate(device, target, calibration, **fixation_options)
-                except MotorLimitError as e:
-                    row["reason"] = f"fixation target past the travel limits: {e}"
+                        # (select_target accepts steps up to 20 deg; the hidden target is excluded anyway)
+                        this_step = min(this_step + step, math.radians(20.0))
+                    if target is None:
+                        if row_checks or row["occlusions_map"]:
+                            row["reason"] = (f"no target visible to both cameras: the map hid {row['occlusions_map']} "
+                                             f"target(s) in {max_map_retries + 1} selection(s)")
+                        else:
+                            run.stop_reason = f"no target left: {choice.reason if choice is not None else 'none'}"
+                            stop = True
+                            break
+                record = None
+                if target is not None:
+                    # Step 2: exploratory fixation (focus, vergence, occlusion by focus, registration)
+                    try:
+                        record = fixmod.fixate(device, target, calibration, **fixation_options)
+                    except MotorLimitError as e:
+                        row["reason"] = f"fixation target past the travel limits: {e}"
+                if record is not None and record.success or target is None:
+                    break
+                # the fixation failed: the target and the point reached are not chosen again, and
+                # another target is selected for this fixation (its frames count here)
+                row["fixation_retries"] = fixation_try + 1
+                for P in (choice.target_home if choice else None,
+                          record.fixation_point_home if record is not None else None):
+                    if P is not None and np.all(np.isfinite(P)):
+                        excluded.append(np.asarray(P, float))
+                        excluded_radii.append(exclude_radius)
+            if stop:
+                break
             surface = None
             if record is not None:
                 _fill_record(row, record)
@@ -960,7 +1137,9 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                 row["stereo_valid_fraction"] = surface.valid_fraction
                 row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
                 keep, confidence = reliable_stereo_points(surface, edge_margin_px=edge_margin_px,
-                                                          disparity_jump_px=disparity_jump_px)
+                                                          disparity_jump_px=disparity_jump_px,
+                                                          max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
+                                                          max_local_cost_ratio=max_local_cost_ratio)
                 row["patch_points"] = int(np.count_nonzero(keep))
                 if keep.any():
                     report = current_map.add_patch(_patch(surface, confidence, fixation=k - 1))

@@ -107,11 +107,38 @@ class _PinholeCache:
     def __init__(self, scene: Scene, cam2home: np.ndarray, zoom_m: float):
         self.scene, self.cam2home, self.zoom = scene, cam2home, zoom_m
         self.tiles: dict[tuple[int, int], tuple] = {}
+        # the last regions assembled: a focus sweep asks for the same region at every step
+        self._regions: OrderedDict = OrderedDict()
 
     def region(self, r0: int, c0: int, h: int, w: int):
-        """(depth, range, object_id, radiance) arrays of shape (h, w) for rows r0.., cols c0.."""
+        """(depth, range, object_id, radiance) arrays of shape (h, w) for rows r0.., cols c0..
+
+        The tile-aligned blocks they are cut from are kept and cut again for any region
+        inside them (a focus sweep asks for nearly the same region at every step).
+        """
         tr0, tr1 = r0 // TILE, (r0 + h - 1) // TILE
         tc0, tc1 = c0 // TILE, (c0 + w - 1) // TILE
+        block = None
+        for key in reversed(self._regions):
+            b0, b1, d0, d1 = key
+            if b0 <= tr0 and tr1 <= b1 and d0 <= tc0 and tc1 <= d1:
+                block = key
+                break
+        if block is None:
+            block = (tr0, tr1, tc0, tc1)
+            arrays = self._assemble(*block)
+            for a in arrays:
+                a.flags.writeable = False
+            self._regions[block] = arrays
+            while len(self._regions) > 2:
+                self._regions.popitem(last=False)
+        self._regions.move_to_end(block)
+        ro, co = r0 - block[0] * TILE, c0 - block[2] * TILE
+        # contiguous copies: the defocus stage runs faster on them than on strided views
+        return tuple(np.ascontiguousarray(a[ro:ro + h, co:co + w]) for a in self._regions[block])
+
+    def _assemble(self, tr0: int, tr1: int, tc0: int, tc1: int):
+        """The tile rows tr0..tr1 and columns tc0..tc1 as four whole arrays (computed on demand)."""
         missing = [(i, j) for i in range(tr0, tr1 + 1) for j in range(tc0, tc1 + 1) if (i, j) not in self.tiles]
         if missing:
             ii, jj = np.mgrid[0:TILE, 0:TILE]
@@ -129,8 +156,7 @@ class _PinholeCache:
                 for j in range(tc0, tc1 + 1):
                     big[(i - tr0) * TILE:(i - tr0 + 1) * TILE, (j - tc0) * TILE:(j - tc0 + 1) * TILE] = \
                         self.tiles[(i, j)][a_idx]
-            ro, co = r0 - tr0 * TILE, c0 - tc0 * TILE
-            arrays.append(big[ro:ro + h, co:co + w])
+            arrays.append(big)
         return tuple(arrays)
 
 

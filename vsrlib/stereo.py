@@ -39,11 +39,12 @@ from . import focus
 from .head import BASELINE_M, FOCUS_STEPS, camera2home
 from .matching import BACKENDS, disparity_to_points, match_seeded
 from .optics import PRINCIPAL_POINT, focal_length_px
+from .seed_hypotheses import DEFAULT_HYPOTHESES, _check_hypotheses, hypothesis_priors, match_hypotheses
 from .transforms import invert_transform, transform_points
 
 __all__ = [
     "SeedGrid", "grid_cell_of", "depth_classes", "largest_uniform_rectangle", "paper_seeds", "full_grid_seeds",
-    "frontal_seeds", "prior_disparity", "LocalSurface", "MODES", "match_pair", "reseed", "estimate_local_surface",
+    "frontal_seeds", "prior_disparity", "LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "reseed", "estimate_local_surface",
 ]
 
 
@@ -322,6 +323,13 @@ class LocalSurface:
 
 MODES = ("paper", "full_grid", "frontal", "uniform")
 
+REFINE_WINDOW_PX = 9
+"""Window (px) of the sub-pixel refinement (:func:`vsrlib.matching.refine_disparity`) that
+step 3 applies to the matcher's output. On the lab scene (a full-grid view at 17.5 mm, the
+cell hypothesis alone) it takes the mean relative depth error of the merged pixels from
+0.11 % to 0.04 % with the OpenCV backend: a parabola through whole-pixel costs is biased
+towards whole pixels."""
+
 
 def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
     """Depth (m) of the fixation point in the left camera, its pixel (row, col) and grid cell.
@@ -343,7 +351,7 @@ def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
 
 
 def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, half_width: int = 6,
-               backend: str = "numpy", matcher_options: dict | None = None):
+               backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",)):
     """Seeded matching of a parallel pair: seeds -> prior -> disparity -> points.
 
     Parameters
@@ -359,11 +367,18 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     backend : {"numpy", "opencv"}
         See :func:`vsrlib.matching.match_seeded`.
     matcher_options : dict, optional
-        Further keyword options of :func:`vsrlib.matching.match_seeded`.
+        Further keyword options of :func:`vsrlib.matching.match_seeded`; its
+        ``refine_window`` defaults to :data:`REFINE_WINDOW_PX` here.
+    hypotheses : sequence of str
+        Initial estimates tried per pixel (:data:`vsrlib.seed_hypotheses.HYPOTHESES`);
+        the default ``("cell",)`` is the paper's: each cell's own seed. With more, the
+        matcher runs once per hypothesis and each pixel keeps the candidate of lowest
+        local census cost (:func:`vsrlib.seed_hypotheses.match_hypotheses`).
 
     Returns
     -------
     prior : (H, W) float ndarray, px
+        The cells' own seeds (the first hypothesis, "cell").
     result : MatchResult
     P_left, P_home : (H, W, 3) float ndarray, m
 
@@ -385,10 +400,19 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     right = np.asarray(right)
     if left.shape != right.shape or left.ndim != 2:
         raise ValueError(f"left and right must be 2-D images of the same shape; got {left.shape} and {right.shape}")
+    hypotheses = _check_hypotheses(hypotheses)
     f_px = focal_length_px(zoom_m)
     prior, mask = prior_disparity(seeds, focal_px=f_px, baseline_m=BASELINE_M, image_shape=left.shape)
-    result = match_seeded(left, right, prior, half_width=half_width, mask=mask, backend=backend,
-                          **dict(matcher_options or {}))
+    options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
+    if hypotheses == ("cell",):
+        result = match_seeded(left, right, prior, half_width=half_width, mask=mask, backend=backend, **options)
+    else:
+        if not mask.any():
+            raise ValueError("mask is empty: no seed cell has a finite depth, so there is nothing to match")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cell_disparity = np.where(seeds.mask, f_px * BASELINE_M / seeds.depth_m, np.nan)
+        priors = hypothesis_priors(cell_disparity, seeds.mask, image_shape=left.shape, hypotheses=hypotheses)
+        result, _ = match_hypotheses(left, right, priors, half_width=half_width, backend=backend, **options)
     P_left = disparity_to_points(result.disparity, focal_px=f_px, baseline_m=BASELINE_M,
                                  principal_point=PRINCIPAL_POINT)
     P_home = transform_points(left_cam2home, P_left)
@@ -396,7 +420,7 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
 
 
 def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | None = None,
-           backend: str = "numpy", matcher_options: dict | None = None) -> LocalSurface:
+           backend: str | None = None, matcher_options: dict | None = None, hypotheses=None) -> LocalSurface:
     """The same stereo pair matched again with other seeds (no frames grabbed).
 
     This is the comparison of Figure 11: the pair of Figure 7 given a frontal
@@ -410,9 +434,13 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
         The new seeds.
     half_width : int, px, optional
         Default: that of ``local_surface``.
-    backend : {"numpy", "opencv"}
+    backend : {"opencv", "numpy"}, optional
+        Default: the backend that matched ``local_surface``.
     matcher_options : dict, optional
         Further options of :func:`vsrlib.matching.match_seeded`.
+    hypotheses : sequence of str, optional
+        Initial estimates per pixel (see :func:`match_pair`); default as in
+        :func:`estimate_local_surface` for the seeds' mode.
 
     Returns
     -------
@@ -423,10 +451,14 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     if not isinstance(local_surface, LocalSurface):
         raise TypeError(f"local_surface must be a LocalSurface, got {type(local_surface).__name__}")
     half_width = local_surface.half_width if half_width is None else half_width
+    if backend is None:
+        backend = local_surface.match.backend if local_surface.match is not None else "opencv"
+    if hypotheses is None:
+        hypotheses = DEFAULT_HYPOTHESES if seeds.mode == "full_grid" else ("cell",)
     prior, result, P_left, P_home = match_pair(
         local_surface.left, local_surface.right, seeds, zoom_m=local_surface.state.zoom,
         left_cam2home=local_surface.left_cam2home, half_width=half_width, backend=backend,
-        matcher_options=matcher_options)
+        matcher_options=matcher_options, hypotheses=hypotheses)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, local_surface.grid_left,
                         local_surface.grid_right, local_surface.fixation_cell, local_surface.left,
                         local_surface.right, local_surface.left_cam2home, local_surface.state, 0,
@@ -436,8 +468,9 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
 def estimate_local_surface(device, calibration, *, fixation_point_home=None, mode: str = "paper",
                            frontal_depth_m: float = 2.9, uniform_disparity_px: float | None = None,
                            grid=(10, 10), half_width: int = 6, relative_width: float = 0.05,
-                           min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "numpy",
-                           matcher_options: dict | None = None) -> LocalSurface:
+                           min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "opencv",
+                           matcher_options: dict | None = None, hypotheses=None,
+                           right_grid: bool | None = None) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
     The head must be fixated (see :func:`vsrlib.fixation.fixate`). The vergence is
@@ -474,16 +507,27 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         Focus-peak prominence a cell needs in the "full_grid" mode.
     zoom_m : float, m
         Focal length for stereo (the shortest, 17.5 mm, as in Section 6.3).
-    backend : {"numpy", "opencv"}
-        Matcher implementation (:func:`vsrlib.matching.match_seeded`); the numpy
-        reference is the default because only it has the evidence test that makes a
-        wrong prior give no disparity rather than a wrong one (Figure 11).
+    backend : {"opencv", "numpy"}
+        Matcher implementation (:func:`vsrlib.matching.match_seeded`): StereoSGBM per
+        constant-prior rectangle (the default, about ten times faster) or the numpy
+        census-SGM reference; both have the evidence test that makes a wrong prior give
+        no disparity rather than a wrong one (Figure 11).
     matcher_options : dict, optional
         Further options of :func:`vsrlib.matching.match_seeded`.
+    hypotheses : sequence of str, optional
+        Initial estimates tried per pixel (see :func:`match_pair`). Default:
+        :data:`vsrlib.seed_hypotheses.DEFAULT_HYPOTHESES` in the "full_grid" mode (an extension:
+        mixed cells at depth edges and steeply slanted surfaces get a window that holds
+        the surface), the cell's own seed in the others (the paper's rule).
+    right_grid : bool, optional
+        Also derive the right image's focus grid. Default: True in the "paper" mode (the
+        paper derives both grids, Section 6.3), False otherwise: no seed rule here reads
+        it, and it costs a sweep of full frames (11 at 17.5 mm).
 
     Returns
     -------
     LocalSurface
+        ``grid_right`` is None when the right grid was not derived.
 
     Raises
     ------
@@ -508,6 +552,11 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     if mode == "uniform" and (uniform_disparity_px is None or not np.isfinite(uniform_disparity_px)
                               or uniform_disparity_px <= 0):
         raise ValueError(f"the uniform mode needs uniform_disparity_px > 0, got {uniform_disparity_px!r}")
+    if hypotheses is None:
+        hypotheses = DEFAULT_HYPOTHESES if mode == "full_grid" else ("cell",)
+    hypotheses = _check_hypotheses(hypotheses)
+    if right_grid is None:
+        right_grid = mode == "paper"
     frames0 = device.frames_grabbed
     device.move(vergence=0.0, zoom=zoom_m)
     state = device.state
@@ -526,7 +575,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     grid_left = grid_right = None
     if mode in ("paper", "full_grid"):
         grid_left = focus.focus_grid(device, "left", calibration, grid=grid)
-        grid_right = focus.focus_grid(device, "right", calibration, grid=grid)
+        if right_grid:
+            grid_right = focus.focus_grid(device, "right", calibration, grid=grid)
     if mode == "paper":
         seeds = paper_seeds(grid_left.depth_m, fixation_depth, fixation_cell, relative_width=relative_width)
     elif mode == "full_grid":
@@ -546,7 +596,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     left, right = device.grab_pair()
     prior, result, P_left, P_home = match_pair(left, right, seeds, zoom_m=state.zoom, left_cam2home=left_cam2home,
                                                half_width=half_width, backend=backend,
-                                               matcher_options=matcher_options)
+                                               matcher_options=matcher_options, hypotheses=hypotheses)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, left_cam2home, state, device.frames_grabbed - frames0,
                         fixation_depth, result, int(half_width), fixation_pixel)

@@ -183,7 +183,7 @@ def angle_between(P, Q, *, origin=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 
 def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_width: float = WIDE_VIEW_HALF_WIDTH_RAD,
-                           field=None) -> np.ndarray:
+                           field=None, per: str = "field", exclude=None) -> np.ndarray:
     """Share of the unmapped directions in a square view about each direction (criterion 8, 4.1.2).
 
     For each direction (``azimuth``, ``elevation``), the map's cells within
@@ -198,6 +198,11 @@ def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_
     half_width : float, rad
         Half-width of the view (default half the field of view at 17.5 mm).
     field : (az_min, az_max, el_min, el_max), rad, optional
+    per : {'field', 'view'}
+        'field': the unmapped share of the view's in-field cells; 'view': the unmapped
+        in-field cells as a share of all the view's cells on the grid, i.e. how much
+        of the unknown field the view would uncover, so that a view lying half outside
+        the field counts for half (criterion 8 asks for "as much as possible").
 
     Returns
     -------
@@ -215,6 +220,8 @@ def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_
     if isinstance(half_width, bool) or not isinstance(half_width, (int, float, np.integer, np.floating)) \
             or not math.isfinite(half_width) or not 0 < half_width <= math.pi / 2:
         raise ValueError(f"half_width must be an angle in rad, 0 < half_width <= pi/2, got {half_width!r}")
+    if per not in ("field", "view"):
+        raise ValueError(f"per must be 'field' or 'view', got {per!r}")
     az = np.atleast_1d(np.asarray(azimuth, float))
     el = np.atleast_1d(np.asarray(elevation, float))
     grid_az, grid_el = surface_map.azimuths, surface_map.elevations
@@ -223,6 +230,11 @@ def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_
         b = check_field(field)
         in_field = (((grid_el >= b[2]) & (grid_el <= b[3]))[:, None] & ((grid_az >= b[0]) & (grid_az <= b[1]))[None])
     unmapped = in_field & ~surface_map.mapped
+    if exclude is not None:
+        exclude = np.asarray(exclude, bool)
+        if exclude.shape != surface_map.shape:
+            raise ValueError(f"exclude must have the map's shape {surface_map.shape}, got {exclude.shape}")
+        unmapped &= ~exclude
 
     def integral(a):
         out = np.zeros((a.shape[0] + 1, a.shape[1] + 1))
@@ -246,6 +258,10 @@ def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_
         return I[r1, c1] - I[r0, c1] - I[r1, c0] + I[r0, c0]
 
     n_field = box(I_field)
+    if per == "view":
+        # the view's full size on the grid (cells past the grid's edge are not counted)
+        n_view = np.maximum(np.floor(2 * half_width / surface_map.resolution), 1.0) ** 2
+        return np.where(n_field > 0, np.minimum(box(I_unmapped) / n_view, 1.0), 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n_field > 0, box(I_unmapped) / np.maximum(n_field, 1), 0.0)
 
@@ -298,7 +314,7 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
                   step: float = DEFAULT_STEP_RAD, field=None, occlusion=None, check_line_of_sight: bool = True,
                   exclude_home=None, exclude_radius=math.radians(0.5), min_hole_cells: int = 25,
                   min_region_cells: int = 10, max_tries: int = 200, k4: float = 0.0,
-                  view_half_width: float = WIDE_VIEW_HALF_WIDTH_RAD) -> TargetChoice:
+                  view_half_width: float = WIDE_VIEW_HALF_WIDTH_RAD, unmapped_per: str = "field") -> TargetChoice:
     """Choose the next target on the border of the map (Sections 4.1.2 and 5, step 1).
 
     Parameters
@@ -345,6 +361,11 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
         unknown directions is worth 0.1 m of range.
     view_half_width : float, rad
         Half-width of that view (default :data:`WIDE_VIEW_HALF_WIDTH_RAD`).
+    unmapped_per : {'field', 'view'}
+        How U is normalised (see :func:`unmapped_view_fraction`): the unmapped share
+        of the view's in-field cells, or of all its cells (then a view half outside the
+        field uncovers half as much, and the ``occlusion`` cells, known hidden or
+        searched in vain, do not count as uncoverable).
 
     Returns
     -------
@@ -439,7 +460,8 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
     term_u = np.zeros(n_border)
     if k4 > 0 and valid.size:
         U[valid] = unmapped_view_fraction(surface_map, az_t[valid], el_t[valid], half_width=view_half_width,
-                                          field=bounds)
+                                          field=bounds, per=unmapped_per,
+                                          exclude=occluded if unmapped_per == "view" else None)
         term_u[valid] = k4 * (1.0 - U[valid])
     score = f + term_u
     # ties broken by grid order so the choice is deterministic

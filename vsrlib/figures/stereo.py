@@ -349,14 +349,18 @@ def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 
 def plot_motorcycle_table(table):
     """Bad-2.0 and density of each method on Motorcycle (a table of
     :func:`vsrlib.realdata.compare_on_motorcycle`)."""
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for ax, column, label in ((axes[0], "bad2", "bad-2.0 (missing counts as bad)"), (axes[1], "density",
-                                                                                      "density")):
-        ax.bar(table["method"], table[column], color=["tab:blue", "tab:green", "tab:gray"][:len(table)])
+    panels = [("bad2", "bad-2.0 (missing counts as bad)"), ("density", "density")]
+    if "seconds" in table:
+        panels.append(("seconds", "median wall time (s, not in metrics)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6))
+    colours = ["tab:blue", "tab:green", "tab:gray", "tab:orange"]
+    for ax, (column, label) in zip(axes, panels):
+        ax.bar(table["method"], table[column], color=[colours[k % len(colours)] for k in range(len(table))])
+        top = 1.05 if column != "seconds" else 1.15 * float(table[column].max())
         for k, v in enumerate(table[column]):
-            ax.text(k, v + 0.01, f"{v:.3f}", ha="center", fontsize=8)
+            ax.text(k, v + 0.01 * top, f"{v:.3f}", ha="center", fontsize=8)
         ax.set_ylabel(label)
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(0, top)
         ax.tick_params(axis="x", labelsize=8)
     fig.suptitle(f"Middlebury 2014 Motorcycle {table.attrs.get('image_shape')}: seeded (10 x 10 prior, "
                  f"+-{table.attrs.get('half_width')} px) against full-range SGBM", fontsize=10)
