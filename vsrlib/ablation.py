@@ -91,7 +91,8 @@ from . import focus as focusmod
 from .calibration import LensCalibration
 from .head import BASELINE_M, HeadState, camera2home
 from .optics import focal_length_px, pixel_directions
-from .reconstruct import Reconstruction, patch_from_local_surface, reconstruct
+from .reconstruct import (MERGE_FILTER_DEFAULTS, Reconstruction, merge_filter_options, patch_from_local_surface,
+                          reconstruct)
 from .stereo import estimate_local_surface
 from .surface_map import SurfaceMap, SurfacePatch, patch_from_camera_points
 
@@ -507,8 +508,7 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
 
 def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seeding: str = "frontal",
                      frontal_depth_m: float = 2.9, uniform_disparity_px: float | None = None, half_width: int = 6,
-                     edge_margin_px: int = 6, disparity_jump_px: float = 3.0,
-                     surface_map: SurfaceMap | None = None) -> MethodRun:
+                     merge_filter: dict | None = None, surface_map: SurfaceMap | None = None) -> MethodRun:
     """Stereo alone over a scan: one constant seed over the whole image at each head state.
 
     At each step's stereo head state the same seeded stereo module as the integrated
@@ -535,8 +535,9 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
         first; see the module docstring).
     half_width : int, px
         Search half-width about the seed (the integrated system's, 6 px).
-    edge_margin_px, disparity_jump_px :
-        The merge filter (:func:`vsrlib.reconstruct.reliable_stereo_points`).
+    merge_filter : dict, optional
+        Options of the merge filter (:func:`vsrlib.reconstruct.reliable_stereo_points`);
+        default :data:`vsrlib.reconstruct.MERGE_FILTER_DEFAULTS`, the integrated system's.
     surface_map : SurfaceMap, optional
         A map whose grid to copy.
 
@@ -556,6 +557,7 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
     if seeding not in ("frontal", "uniform"):
         raise ValueError(f"seeding must be 'frontal' or 'uniform', got {seeding!r}")
     frontal_depth_m = _positive("frontal_depth_m", frontal_depth_m)
+    merge_filter = merge_filter_options(**dict(merge_filter or {}))
     if seeding == "uniform":
         if uniform_disparity_px is None:
             z1 = scan.first_fixation_depth_m
@@ -574,15 +576,13 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
                                          uniform_disparity_px=uniform_disparity_px, half_width=half_width,
                                          zoom_m=step.stereo_state.zoom)
         surfaces.append(surface)
-        patch, n = patch_from_local_surface(surface, fixation=step.fixation, edge_margin_px=edge_margin_px,
-                                            disparity_jump_px=disparity_jump_px)
+        patch, n = patch_from_local_surface(surface, fixation=step.fixation, **merge_filter)
         if patch is None:
             continue
         out.add_patch(patch)
         points += n
         patches += 1
-    parameters = {"seeding": seeding, "half_width_px": int(half_width), "edge_margin_px": int(edge_margin_px),
-                  "disparity_jump_px": float(disparity_jump_px)}
+    parameters = {"seeding": seeding, "half_width_px": int(half_width), **merge_filter}
     if seeding == "frontal":
         parameters["frontal_depth_m"] = frontal_depth_m
     else:
@@ -705,8 +705,8 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
             raise ValueError(f"reconstruct_options must not set {key!r}: run_methods sets it")
     stereo_options = options.get("stereo_options") or {}
     half_width = int(stereo_options.get("half_width", 6))
-    edge_margin_px = int(options.get("edge_margin_px", 6))
-    disparity_jump_px = float(options.get("disparity_jump_px", 3.0))
+    # the single-cue stereo runs filter as the integrated ones do
+    merge_filter = {key: options[key] for key in MERGE_FILTER_DEFAULTS if key in options}
 
     def say(name, run):
         if progress:
@@ -738,8 +738,7 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
         else:
             run = scan_stereo_only(new_device(name), calibration, scan, seeding=name.split("_", 1)[1],
                                    frontal_depth_m=frontal_depth_m, uniform_disparity_px=uniform_disparity_px,
-                                   half_width=half_width, edge_margin_px=edge_margin_px,
-                                   disparity_jump_px=disparity_jump_px, surface_map=template)
+                                   half_width=half_width, merge_filter=merge_filter, surface_map=template)
         runs[name] = run
         say(name, run)
     parameters = {"fixations": int(fixations), "methods": list(methods), "fine_grid": list(fine_grid),

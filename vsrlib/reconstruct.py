@@ -111,7 +111,7 @@ from . import fixation as fixmod
 from .calibration import LensCalibration
 from .head import MotorLimitError, camera2home
 from .stereo import LocalSurface, estimate_local_surface
-from .seed_hypotheses import local_census_cost
+from .seed_hypotheses import local_census_costs
 from .surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
                           line_of_sight_blocked, patch_from_camera_points, predict_occlusion)
 from .targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
@@ -119,7 +119,8 @@ from .targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, 
 
 __all__ = [
     "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_K4", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
-    "LOG_COLUMNS", "OCCLUSION_COLUMNS", "MapCheck", "Reconstruction", "reliable_stereo_points",
+    "LOG_COLUMNS", "OCCLUSION_COLUMNS", "MapCheck", "Reconstruction", "MERGE_FILTER_DEFAULTS",
+    "merge_filter_options", "reliable_stereo_points",
     "patch_from_local_surface", "searched_without_estimate", "map_occlusion_check", "field_mapped_fraction",
     "reconstruct",
 ]
@@ -230,6 +231,32 @@ def _jumps(step: np.ndarray, *, axis: int, threshold: float, span: int = 7) -> n
 FAILED_REGION_MIN_PX = 500
 """Size (pixels) from which a region searched in vain gets the wide ``failed_margin_px``."""
 
+MERGE_FILTER_DEFAULTS = {"edge_margin_px": 6, "disparity_jump_px": 3.0, "max_hole_px": 64,
+                         "failed_margin_px": 14, "max_local_cost_ratio": 0.5}
+"""Default options of :func:`reliable_stereo_points`, the filter before merging."""
+
+
+def merge_filter_options(**options) -> dict:
+    """The options of :func:`reliable_stereo_points`, checked, defaults filled in.
+
+    Raises
+    ------
+    ValueError, TypeError
+        An unknown option, or a value out of range (named in the message).
+    """
+    unknown = sorted(set(options) - set(MERGE_FILTER_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown merge filter option(s) {unknown}; allowed: {sorted(MERGE_FILTER_DEFAULTS)}")
+    out = {**MERGE_FILTER_DEFAULTS, **options}
+    out["edge_margin_px"] = _int_option("edge_margin_px", out["edge_margin_px"], minimum=0, maximum=100)
+    out["disparity_jump_px"] = _float_option("disparity_jump_px", out["disparity_jump_px"], lo=0.0, lo_open=True)
+    out["max_hole_px"] = _int_option("max_hole_px", out["max_hole_px"], minimum=0, maximum=1_000_000)
+    out["failed_margin_px"] = _int_option("failed_margin_px", out["failed_margin_px"], minimum=0, maximum=100)
+    if out["max_local_cost_ratio"] is not None:
+        out["max_local_cost_ratio"] = _float_option("max_local_cost_ratio", out["max_local_cost_ratio"],
+                                                    lo=0.0, lo_open=True)
+    return out
+
 
 def _pinholes(missing: np.ndarray, disparity: np.ndarray, *, max_hole_px: int, tolerance: float) -> np.ndarray:
     """Pixels of small holes that lie inside one smooth surface, (H, W) bool.
@@ -280,10 +307,13 @@ def _pinholes(missing: np.ndarray, disparity: np.ndarray, *, max_hole_px: int, t
     return pinhole[labels]
 
 
-def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int = 6,
-                           disparity_jump_px: float = 3.0, max_hole_px: int = 64,
-                           failed_margin_px: int = 14,
-                           max_local_cost_ratio: float | None = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def reliable_stereo_points(local_surface: LocalSurface, *,
+                           edge_margin_px: int = MERGE_FILTER_DEFAULTS["edge_margin_px"],
+                           disparity_jump_px: float = MERGE_FILTER_DEFAULTS["disparity_jump_px"],
+                           max_hole_px: int = MERGE_FILTER_DEFAULTS["max_hole_px"],
+                           failed_margin_px: int = MERGE_FILTER_DEFAULTS["failed_margin_px"],
+                           max_local_cost_ratio: float | None = MERGE_FILTER_DEFAULTS["max_local_cost_ratio"],
+                           ) -> tuple[np.ndarray, np.ndarray]:
     """Stereo pixels safe to merge, and their confidence.
 
     A pixel is dropped when it lies within ``edge_margin_px`` (city-block distance)
@@ -337,12 +367,12 @@ def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int =
     """
     if not isinstance(local_surface, LocalSurface):
         raise TypeError(f"local_surface must be a vsrlib.stereo.LocalSurface, got {type(local_surface).__name__}")
-    edge_margin_px = _int_option("edge_margin_px", edge_margin_px, minimum=0, maximum=100)
-    disparity_jump_px = _float_option("disparity_jump_px", disparity_jump_px, lo=0.0, lo_open=True)
-    max_hole_px = _int_option("max_hole_px", max_hole_px, minimum=0, maximum=1_000_000)
-    failed_margin_px = _int_option("failed_margin_px", failed_margin_px, minimum=0, maximum=100)
-    if max_local_cost_ratio is not None:
-        max_local_cost_ratio = _float_option("max_local_cost_ratio", max_local_cost_ratio, lo=0.0, lo_open=True)
+    options = merge_filter_options(edge_margin_px=edge_margin_px, disparity_jump_px=disparity_jump_px,
+                                   max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
+                                   max_local_cost_ratio=max_local_cost_ratio)
+    edge_margin_px, disparity_jump_px = options["edge_margin_px"], options["disparity_jump_px"]
+    max_hole_px, failed_margin_px = options["max_hole_px"], options["failed_margin_px"]
+    max_local_cost_ratio = options["max_local_cost_ratio"]
     valid = np.asarray(local_surface.valid, bool) & np.all(np.isfinite(local_surface.P_left), axis=2)
     if edge_margin_px == 0:
         keep = valid.copy()
@@ -374,9 +404,9 @@ def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int =
         keep = valid & ~near_edge
     if max_local_cost_ratio is not None and keep.any():
         disparity = np.where(keep, np.asarray(local_surface.disparity, float), np.nan)
-        cost = local_census_cost(local_surface.left, local_surface.right, disparity, box=9)
-        chance = 0.5 * (local_census_cost(local_surface.left, local_surface.right, disparity + 9.0, box=9)
-                        + local_census_cost(local_surface.left, local_surface.right, disparity - 9.0, box=9))
+        cost, above, below = local_census_costs(local_surface.left, local_surface.right,
+                                                (disparity, disparity + 9.0, disparity - 9.0), box=9)
+        chance = 0.5 * (above + below)
         with np.errstate(invalid="ignore"):
             # where a shifted match falls off the image (inf) the test has no chance level: keep
             keep &= ~(np.isfinite(chance) & (cost > max_local_cost_ratio * chance))
@@ -385,13 +415,20 @@ def reliable_stereo_points(local_surface: LocalSurface, *, edge_margin_px: int =
     return keep, confidence
 
 
-def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, edge_margin_px: int = 6,
-                             disparity_jump_px: float = 3.0, max_hole_px: int = 64):
+def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, **filter_options):
     """A home-frame :class:`~vsrlib.surface_map.SurfacePatch` from a local surface.
 
     The reliable pixels (:func:`reliable_stereo_points`) of the left-camera point
     image are moved to the home frame by the pose the pair was grabbed at (rigid
     transform only, Section 5 step 3).
+
+    Parameters
+    ----------
+    local_surface : LocalSurface
+    fixation : int
+        The fixation number recorded as the points' provenance.
+    **filter_options
+        Options of :func:`reliable_stereo_points` (default :data:`MERGE_FILTER_DEFAULTS`).
 
     Returns
     -------
@@ -400,8 +437,7 @@ def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, edge
     n_kept : int
         Points in the patch.
     """
-    keep, confidence = reliable_stereo_points(local_surface, edge_margin_px=edge_margin_px,
-                                              disparity_jump_px=disparity_jump_px, max_hole_px=max_hole_px)
+    keep, confidence = reliable_stereo_points(local_surface, **filter_options)
     if not keep.any():
         return None, 0
     patch = _patch(local_surface, confidence, fixation=fixation)
@@ -836,8 +872,11 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                 complete_fraction: float = 0.98, k4: float = DEFAULT_K4,
                 min_new_cells: int = DEFAULT_MIN_NEW_CELLS,
                 unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD,
-                edge_margin_px: int = 6, disparity_jump_px: float = 3.0, max_hole_px: int = 64,
-                failed_margin_px: int = 14, max_local_cost_ratio: float | None = 0.5,
+                edge_margin_px: int = MERGE_FILTER_DEFAULTS["edge_margin_px"],
+                disparity_jump_px: float = MERGE_FILTER_DEFAULTS["disparity_jump_px"],
+                max_hole_px: int = MERGE_FILTER_DEFAULTS["max_hole_px"],
+                failed_margin_px: int = MERGE_FILTER_DEFAULTS["failed_margin_px"],
+                max_local_cost_ratio: float | None = MERGE_FILTER_DEFAULTS["max_local_cost_ratio"],
                 fixation_options: dict | None = None,
                 stereo_options: dict | None = None, unmapped_per: str | None = None,
                 progress: bool = True) -> Reconstruction:
@@ -966,12 +1005,9 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     exclude_radius = _float_option("exclude_radius", exclude_radius, hi=math.radians(20.0))
     clearance = _float_option("clearance", clearance, hi=math.radians(10.0))
     complete_fraction = _float_option("complete_fraction", complete_fraction, lo=0.0, lo_open=True, hi=1.0)
-    _int_option("edge_margin_px", edge_margin_px, minimum=0, maximum=100)
-    _float_option("disparity_jump_px", disparity_jump_px, lo=0.0, lo_open=True)
-    _int_option("max_hole_px", max_hole_px, minimum=0, maximum=1_000_000)
-    _int_option("failed_margin_px", failed_margin_px, minimum=0, maximum=100)
-    if max_local_cost_ratio is not None:
-        _float_option("max_local_cost_ratio", max_local_cost_ratio, lo=0.0, lo_open=True)
+    merge_filter = merge_filter_options(edge_margin_px=edge_margin_px, disparity_jump_px=disparity_jump_px,
+                                        max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
+                                        max_local_cost_ratio=max_local_cost_ratio)
     fixation_options = _options("fixation_options", fixation_options)
     stereo_options = _options("stereo_options", stereo_options)
     for key in ("fixation_point_home", "mode"):
@@ -1007,9 +1043,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                   "exclude_radius_rad": exclude_radius,
                   "clearance_rad": clearance, "complete_fraction": complete_fraction, "k4": float(k4),
                   "min_new_cells": min_new_cells, "unproductive_radius_rad": unproductive_radius,
-                  "edge_margin_px": edge_margin_px, "disparity_jump_px": float(disparity_jump_px),
-                  "max_hole_px": max_hole_px, "failed_margin_px": failed_margin_px,
-                  "max_local_cost_ratio": max_local_cost_ratio,
+                  **merge_filter,
                   "fixation_options": fixation_options, "stereo_options": stereo_options,
                   "unmapped_per": unmapped_per}
     half_width = stereo_options.get("half_width", 6)
@@ -1136,10 +1170,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                 row["frames_stereo"] = device.frames_grabbed - frames_s
                 row["stereo_valid_fraction"] = surface.valid_fraction
                 row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
-                keep, confidence = reliable_stereo_points(surface, edge_margin_px=edge_margin_px,
-                                                          disparity_jump_px=disparity_jump_px,
-                                                          max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
-                                                          max_local_cost_ratio=max_local_cost_ratio)
+                keep, confidence = reliable_stereo_points(surface, **merge_filter)
                 row["patch_points"] = int(np.count_nonzero(keep))
                 if keep.any():
                     report = current_map.add_patch(_patch(surface, confidence, fixation=k - 1))

@@ -31,7 +31,8 @@ from scipy import ndimage
 
 from .matching import MatchResult, _census, match_seeded
 
-__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "hypothesis_priors", "local_census_cost", "match_hypotheses"]
+__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "hypothesis_priors", "local_census_cost",
+           "local_census_costs", "match_hypotheses"]
 
 #: The hypotheses :func:`hypothesis_priors` knows.
 HYPOTHESES = ("cell", "bilinear", "left", "right", "up", "down")
@@ -144,7 +145,14 @@ def local_census_cost(left, right, disparity, *, block_size=7, box=9, presmooth_
     image. The same census as :func:`vsrlib.matching.match_seeded` (``block_size``,
     ``presmooth_sigma``), at the rounded disparity.
     """
-    return _box_cost(*_census_pair(left, right, block_size, presmooth_sigma), disparity, box)
+    return local_census_costs(left, right, (disparity,), block_size=block_size, box=box,
+                              presmooth_sigma=presmooth_sigma)[0]
+
+
+def local_census_costs(left, right, disparities, *, block_size=7, box=9, presmooth_sigma=0.7) -> list:
+    """:func:`local_census_cost` of several disparity maps of one pair (one census of it)."""
+    census = _census_pair(left, right, block_size, presmooth_sigma)
+    return [_box_cost(*census, np.asarray(d, float), box) for d in disparities]
 
 
 def _census_pair(left, right, block_size, presmooth_sigma):

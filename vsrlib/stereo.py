@@ -331,6 +331,11 @@ cell hypothesis alone) it takes the mean relative depth error of the merged pixe
 towards whole pixels."""
 
 
+def _default_hypotheses(mode: str) -> tuple:
+    """Initial estimates per pixel by seeding mode: several in the full-grid mode, the cell's own else."""
+    return DEFAULT_HYPOTHESES if mode == "full_grid" else ("cell",)
+
+
 def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
     """Depth (m) of the fixation point in the left camera, its pixel (row, col) and grid cell.
 
@@ -454,7 +459,7 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     if backend is None:
         backend = local_surface.match.backend if local_surface.match is not None else "opencv"
     if hypotheses is None:
-        hypotheses = DEFAULT_HYPOTHESES if seeds.mode == "full_grid" else ("cell",)
+        hypotheses = _default_hypotheses(seeds.mode)
     prior, result, P_left, P_home = match_pair(
         local_surface.left, local_surface.right, seeds, zoom_m=local_surface.state.zoom,
         left_cam2home=local_surface.left_cam2home, half_width=half_width, backend=backend,
@@ -552,9 +557,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     if mode == "uniform" and (uniform_disparity_px is None or not np.isfinite(uniform_disparity_px)
                               or uniform_disparity_px <= 0):
         raise ValueError(f"the uniform mode needs uniform_disparity_px > 0, got {uniform_disparity_px!r}")
-    if hypotheses is None:
-        hypotheses = DEFAULT_HYPOTHESES if mode == "full_grid" else ("cell",)
-    hypotheses = _check_hypotheses(hypotheses)
+    hypotheses = _check_hypotheses(_default_hypotheses(mode) if hypotheses is None else hypotheses)
     if right_grid is None:
         right_grid = mode == "paper"
     frames0 = device.frames_grabbed
