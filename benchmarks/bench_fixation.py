@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 
 from vsrlib.evaluate.fixation import calibrate_for_fixation, fixation_metrics
-from vsrlib.fixation import fixate
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene
+from vsrlib.observer.fixate.fixation import fixate
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from vsrlib.evaluate.focus import (calibration_rig, calibration_target, focus_grid_truth, lab_focus_states)
-from vsrlib.focus import calibrate_focus, focus_grid, search_focus
-from vsrlib.head import HeadState, command
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene
+from vsrlib.evaluate.focus import focus_grid_truth, lab_focus_states
+from vsrlib.world.rig import calibration_rig, calibration_target
+from vsrlib.observer.cues.focus import calibrate_focus, focus_grid, search_focus
+from vsrlib.common.head import HeadState, command
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 

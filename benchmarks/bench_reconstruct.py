@@ -17,9 +17,9 @@ from pathlib import Path
 
 from vsrlib import evaluate
 from vsrlib.evaluate.fixation import calibrate_for_fixation
-from vsrlib.reconstruct import MODES, reconstruct
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene
+from vsrlib.observer.loop import MODES, reconstruct
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_SECONDS = 30.0

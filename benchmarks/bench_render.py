@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from vsrlib.head import left_cam2home
-from vsrlib.render import VirtualHead, centre_window
-from vsrlib.scene import load_scene
+from vsrlib.common.head import left_cam2home
+from vsrlib.world.render import VirtualHead, centre_window
+from vsrlib.world.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_FRAME_MS, TARGET_WINDOW_MS, TARGET_SWEEP_MS = 150.0, 5.0, 100.0

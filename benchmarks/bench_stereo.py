@@ -10,7 +10,7 @@ Prints two tables.
    40..70 px, prior from a 10 x 10 grid rounded to 8 px, ``half_width=6``) and
    for Middlebury 2014 Motorcycle (500 x 741, shipped with scikit-image, same
    kind of prior, ``half_width`` 15, the default of
-   ``vsrlib.realdata.compare_on_motorcycle``), both backends of
+   ``vsrlib.evaluate.motorcycle.compare_on_motorcycle``), both backends of
    ``match_seeded`` (the default, OpenCV StereoSGBM per constant-prior
    rectangle with the lattice evidence test, and the numpy reference) against
    full-range StereoSGBM: the median wall-clock and process CPU seconds over
@@ -21,7 +21,7 @@ Prints two tables.
    other load on the machine hits them alike.  All three run single-threaded
    (StereoSGBM's default mode has no parallel loop), so CPU time is close to
    wall time and less disturbed by other load.
-2. The whole of step 3 on the lab scene (``vsrlib.stereo.estimate_local_surface``
+2. The whole of step 3 on the lab scene (``vsrlib.observer.estimate.stereo.estimate_local_surface``
    in paper mode after a quick calibration and the fixation of Section 6.3):
    frames grabbed, wall-clock seconds, and the patch's valid fraction.
 """
@@ -40,8 +40,8 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vsrlib.matching import match_seeded  # noqa: E402
-from vsrlib.realdata import (bad_pixel_rate, coarse_prior_from_truth,  # noqa: E402
+from vsrlib.observer.cues.matching import match_seeded  # noqa: E402
+from vsrlib.evaluate.motorcycle import (bad_pixel_rate, coarse_prior_from_truth,  # noqa: E402
                              density, load_motorcycle, sgbm_full_range)
 
 
@@ -92,7 +92,7 @@ def scene_rows(scene, left, right, truth, half_widths, repeats):
             runs[f"seeded {backend} h={half_width} ({2 * half_width + 1} labels)"] = (
                 lambda half_width=half_width, backend=backend: match_seeded(
                     left, right, prior, half_width=half_width, backend=backend))
-        # with the sub-pixel refinement the lab pipeline adds (vsrlib.stereo.REFINE_WINDOW_PX)
+        # with the sub-pixel refinement the lab pipeline adds (vsrlib.observer.estimate.stereo.REFINE_WINDOW_PX)
         runs[f"seeded opencv h={half_width} + refine_window=9"] = (
             lambda half_width=half_width: match_seeded(left, right, prior, half_width=half_width,
                                                        refine_window=9))
@@ -123,10 +123,11 @@ def scene_rows(scene, left, right, truth, half_widths, repeats):
 
 def lab_rows(repeats):
     """Step 3 in paper mode on the lab scene: frames and seconds of estimate_local_surface."""
-    from vsrlib import fixation, stereo
+    from vsrlib.observer.fixate import fixation
+    from vsrlib.observer.estimate import stereo
     from vsrlib.evaluate.fixation import calibrate_for_fixation
-    from vsrlib.render import VirtualHead
-    from vsrlib.scene import load_scene
+    from vsrlib.world.render import VirtualHead
+    from vsrlib.world.scene import load_scene
 
     calibration = calibrate_for_fixation(seed=0, quick=True)
     world = VirtualHead(load_scene(Path(__file__).resolve().parents[1] / "scenes" / "lab.toml"), seed=0)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
 
 REPO = Path(__file__).resolve().parents[1]
 LAB_SCENE_PATH = REPO / "scenes" / "lab.toml"

@@ -1,4 +1,4 @@
-"""The integration ablation (vsrlib.ablation, vsrlib.evaluate.ablation) against ground truth.
+"""The integration ablation (vsrlib.observer.ablation, vsrlib.evaluate.ablation) against ground truth.
 
 One short run on the lab scene (two fixations of the integrated system, then the
 vergence-only and frontal-stereo revisits of its scan) checks the table and the claim's
@@ -15,13 +15,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vsrlib import ablation as ab
+from vsrlib.observer import ablation as ab
 from vsrlib import evaluate
 from vsrlib.evaluate import ablation as ea
-from vsrlib.focus import FocusGrid, grid_windows
-from vsrlib.head import BASELINE_M
-from vsrlib.optics import focal_length_px, project
-from vsrlib.render import VirtualHead
+from vsrlib.observer.cues.focus import FocusGrid, grid_windows
+from vsrlib.common.head import BASELINE_M
+from vsrlib.common.optics import focal_length_px, project
+from vsrlib.world.render import VirtualHead
 
 SEED = 3
 
@@ -179,11 +179,11 @@ def test_bad_input_is_refused_with_a_clear_message(lab_scene, calibration):
         ab.run_methods(device, calibration)
     with pytest.raises(ValueError, match="reconstruct_options must not set 'mode'"):
         ab.run_methods(lambda name: device, calibration, reconstruct_options={"mode": "full_grid"})
-    with pytest.raises(TypeError, match="calibration must be a vsrlib.calibration.LensCalibration"):
+    with pytest.raises(TypeError, match="calibration must be a vsrlib.observer.cues.calibration.LensCalibration"):
         ab.run_methods(lambda name: device, "focus_calibration.json")
     with pytest.raises(ValueError, match="fine_grid must be two positive integers"):
         ab.run_methods(lambda name: device, calibration, fine_grid=(0, 32))
-    with pytest.raises(TypeError, match="scan must be a vsrlib.ablation.Scan"):
+    with pytest.raises(TypeError, match="scan must be a vsrlib.observer.ablation.Scan"):
         ab.scan_stereo_only(device, calibration, [])
     scan = ab.Scan([ab.ScanStep(0, device.state, None, np.array([0.0, 0.0, 2.5]), math.nan)])
     with pytest.raises(ValueError, match="seeding must be 'frontal' or 'uniform'"):
@@ -192,7 +192,7 @@ def test_bad_input_is_refused_with_a_clear_message(lab_scene, calibration):
         ab.scan_stereo_only(device, calibration, scan, seeding="uniform")
     with pytest.raises(ValueError, match="uniform_disparity_px must be a finite number > 0"):
         ab.scan_stereo_only(device, calibration, scan, seeding="uniform", uniform_disparity_px=-5.0)
-    with pytest.raises(TypeError, match="scene must be a vsrlib.scene.Scene"):
+    with pytest.raises(TypeError, match="scene must be a vsrlib.world.scene.Scene"):
         ea.run_ablation("scenes/lab.toml", calibration)
     with pytest.raises(ValueError, match="has no 'integrated' row"):
         ea.ablation_verdict(_table([("focus_only", "focus", 0.3, 0.03, 0.2, 55)]))

@@ -1,4 +1,4 @@
-"""Tests of vsrlib.calibration (the lens-law fit, storage) and vsrlib.focus.calibrate_focus.
+"""Tests of vsrlib.observer.cues.calibration (the lens-law fit, storage) and vsrlib.observer.cues.focus.calibrate_focus.
 
 The hidden focus motor is read through the world's truth here only, to check what the
 observer recovered from images of a target at known distances.
@@ -11,11 +11,12 @@ import json
 import numpy as np
 import pytest
 
-from vsrlib.calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model, zoom_key)
-from vsrlib.evaluate.focus import calibration_errors, calibration_rig, calibration_target
-from vsrlib.focus import calibrate_focus, search_focus
-from vsrlib.head import HeadState, command
-from vsrlib.optics import NOMINAL_FOCUS_MOTOR, FocusMotor
+from vsrlib.observer.cues.calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model, zoom_key)
+from vsrlib.evaluate.focus import calibration_errors
+from vsrlib.world.rig import calibration_rig, calibration_target
+from vsrlib.observer.cues.focus import calibrate_focus, search_focus
+from vsrlib.common.head import HeadState, command
+from vsrlib.common.optics import NOMINAL_FOCUS_MOTOR, FocusMotor
 
 MADE_UP = FocusMotor(offset_m=-0.17e-3, gain_m_per_step=12.1e-6)
 

@@ -1,4 +1,4 @@
-"""The ``reconstruct`` command line (vsrlib.cli_reconstruct)."""
+"""The ``reconstruct`` command line (vsrlib.study.cli_reconstruct)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from vsrlib import cli_reconstruct as cli
-from vsrlib.surface_map import SurfaceMap
+from vsrlib.study import cli_reconstruct as cli
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--step-deg", "--quick", "--no-progress")

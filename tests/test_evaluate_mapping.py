@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import vsrlib.evaluate.mapping as em
-from vsrlib import head
-from vsrlib import surface_map as sm
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene
+from vsrlib.common import head
+from vsrlib.observer.map import surface_map as sm
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
 
 DEG = math.pi / 180.0
 SCENE = load_scene("scenes/lab.toml")
@@ -119,7 +119,7 @@ def test_bad_input_is_refused():
         em.coverage(m, SCENE, field=(-30, 30, -10, 10))
     with pytest.raises(ValueError, match="4 values"):
         em.coverage(m, SCENE, field=(0.0, 0.1))
-    with pytest.raises(TypeError, match="truth must be a vsrlib.scene.Scene"):
+    with pytest.raises(TypeError, match="truth must be a vsrlib.world.scene.Scene"):
         em.coverage(m, "scenes/lab.toml")
     with pytest.raises(TypeError, match="surface_map must be a SurfaceMap"):
         em.depth_errors(None, SCENE)

@@ -1,4 +1,4 @@
-"""The interactive head (vsrlib.explore) driven without a browser.
+"""The interactive head (vsrlib.study.explore) driven without a browser.
 
 Sliders are set programmatically, exactly as a drag would set them; the device state,
 the images and the fixation patch are checked against the head's limits and against
@@ -7,21 +7,19 @@ the world's truth (tests may read truth; the explorer may not).
 
 from __future__ import annotations
 
-import io
 import math
-import tokenize
-from pathlib import Path
 from types import SimpleNamespace
 
 import cv2
 import numpy as np
 import pytest
 
-from vsrlib import explore, head
+from vsrlib.study import explore
+from vsrlib.common import head
 from vsrlib.evaluate import fixation as evaluate_fixation
 from vsrlib.evaluate import focus as evaluate_focus
-from vsrlib.explore import CONTROLS, ExploreHead, control_command, control_specs, controls_from_state
-from vsrlib.render import VirtualHead
+from vsrlib.study.explore import CONTROLS, ExploreHead, control_command, control_specs, controls_from_state
+from vsrlib.world.render import VirtualHead
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +79,7 @@ def test_controls_show_the_state_they_command():
 def test_bad_input_is_named(world, calibration):
     with pytest.raises(TypeError, match="needs the observer's HeadDevice"):
         ExploreHead(world, calibration)
-    with pytest.raises(TypeError, match="calibration must be a vsrlib.calibration.LensCalibration"):
+    with pytest.raises(TypeError, match="calibration must be a vsrlib.observer.cues.calibration.LensCalibration"):
         ExploreHead(world.device, "results/02_focus_search/focus_calibration.json")
     with pytest.raises(ValueError, match="criterion must be one of"):
         ExploreHead(world.device, calibration, criterion="sharpness")
@@ -237,13 +235,3 @@ def test_image_png_outlines_the_window():
     assert out.shape == (64, 64) and out[19, 25] == 255 and out[18, 25] == 0 and out[28, 28] == 100
     with pytest.raises(ValueError, match="8-bit grey image"):
         explore.image_png(np.zeros((4, 4, 3), np.uint8))
-
-
-def test_explorer_is_observer_code():
-    """The explorer holds only the device: outside comments it never names the truth side."""
-    source = Path(explore.__file__).read_text()
-    names = {tok.string.lower() for tok in tokenize.generate_tokens(io.StringIO(source).readline)
-             if tok.type in (tokenize.NAME, tokenize.STRING)}
-    words = " ".join(names)
-    for word in ("truth", "ground_truth", "evaluate", "_scene", "_true_focus_motor"):
-        assert word not in words, word

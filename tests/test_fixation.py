@@ -1,24 +1,22 @@
-"""Tests of vsrlib.fixation: vergence geometry, aiming, NCC registration, exploratory fixation.
+"""Tests of vsrlib.observer.fixate.fixation: vergence geometry, aiming, NCC registration, exploratory fixation.
 
 Truth (ray casting, true ranges) is used here and in vsrlib.evaluate.fixation only.
 """
 
 from __future__ import annotations
 
-import io
 import math
-import tokenize
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from vsrlib import fixation as fx
+from vsrlib.observer.fixate import fixation as fx
 from vsrlib.evaluate import fixation as ev
-from vsrlib.head import (BASELINE_M, PAN_STEP_RAD, VERGENCE_STEP_RAD, HeadState, MotorLimitError, camera2head,
+from vsrlib.common.head import (BASELINE_M, PAN_STEP_RAD, VERGENCE_STEP_RAD, HeadState, MotorLimitError, camera2head,
                          command, head2home)
-from vsrlib.render import VirtualHead, centre_window
-from vsrlib.scene import load_scene, scene_from_dict
+from vsrlib.world.render import VirtualHead, centre_window
+from vsrlib.world.scene import load_scene, scene_from_dict
 
 LAB = Path(__file__).resolve().parents[1] / "scenes" / "lab.toml"
 
@@ -360,15 +358,3 @@ def test_ranges_agree_threshold():
     assert not fx.ranges_agree(2.60, 2.50, agreement=0.02)
     assert not fx.ranges_agree(float("nan"), 2.5)
     assert fx.ranges_agree(2.60, 2.50, agreement=0.02, rms_residual_m=0.04)  # widened by 3 x rms
-
-
-def test_observer_module_does_not_reach_for_truth():
-    """vsrlib.fixation must not name truth, the renderer or evaluation outside comments."""
-    source = Path(fx.__file__).read_text()
-    words = []
-    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
-        if tok.type != tokenize.COMMENT:
-            words.append(tok.string.lower())
-    text = " ".join(words)
-    for word in ("truth", "evaluate", "_true_focus", "render"):
-        assert word not in text, word

@@ -1,4 +1,4 @@
-"""Tests of vsrlib.focus: criteria, the coarse-to-fine search, the focus grid.
+"""Tests of vsrlib.observer.cues.focus: criteria, the coarse-to-fine search, the focus grid.
 
 Ground truth (true distances, the hidden focus motor) is used here and in
 vsrlib.evaluate.focus only; the functions under test see only ``world.device``.
@@ -11,12 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib import focus
-from vsrlib.calibration import CalibrationError, FocusCalibration, LensCalibration
-from vsrlib.evaluate.focus import calibration_rig, focus_grid_truth
-from vsrlib.head import HeadState, command
-from vsrlib.render import VirtualHead
-from vsrlib.scene import scene_from_dict
+from vsrlib.observer.cues import focus
+from vsrlib.observer.cues.calibration import CalibrationError, FocusCalibration, LensCalibration
+from vsrlib.evaluate.focus import focus_grid_truth
+from vsrlib.world.rig import calibration_rig
+from vsrlib.common.head import HeadState, command
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import scene_from_dict
 
 ZOOMS = (0.105, 0.0175)
 

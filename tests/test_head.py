@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.head import (FOCUS_STEPS, PAN_STEP_RAD, TILT_STEP_RAD, VERGENCE_STEP_RAD, HeadState,
+from vsrlib.common.head import (FOCUS_STEPS, PAN_STEP_RAD, TILT_STEP_RAD, VERGENCE_STEP_RAD, HeadState,
                          MotorLimitError, command)
-from vsrlib.optics import NOMINAL_FOCUS_MOTOR
+from vsrlib.common.optics import NOMINAL_FOCUS_MOTOR
 
 DEG = math.pi / 180.0
 

@@ -1,5 +1,5 @@
-"""Tests of the seeded stereo matcher (vsrlib.matching) and the Motorcycle
-check (vsrlib.realdata).
+"""Tests of the seeded stereo matcher (vsrlib.observer.cues.matching) and the Motorcycle
+check (vsrlib.evaluate.motorcycle).
 
 Test pairs are synthesised here: a band-limited random texture is taken as
 the right image and the left image is resampled from it with cv2.remap for a
@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from vsrlib.matching import (MatchResult, depth_to_disparity, disparity_to_points,
+from vsrlib.observer.cues.matching import (MatchResult, depth_to_disparity, disparity_to_points,
                              match_seeded, refine_disparity)
-from vsrlib.realdata import (bad_pixel_rate, coarse_prior_from_truth,
+from vsrlib.evaluate.motorcycle import (bad_pixel_rate, coarse_prior_from_truth,
                              compare_on_motorcycle, density)
 
 # --------------------------------------------------------------------------
@@ -192,7 +192,7 @@ def reference_sgm(cost, base, active, p1, p2, directions):
 
 @pytest.mark.parametrize("paths", [4, 8])
 def test_aggregation_matches_plain_loop_reference(paths):
-    from vsrlib.matching import _OUTSIDE, _aggregate
+    from vsrlib.observer.cues.matching import _OUTSIDE, _aggregate
 
     rng = np.random.default_rng(11 + paths)
     height, width, n_labels = 9, 13, 5
@@ -345,7 +345,7 @@ def test_disparity_to_points_by_hand():
 
 
 def test_depth_to_disparity_by_hand():
-    # DESIGN.md: 17.5 mm lens, 1358 px, 0.28 m baseline: 155 px at 2.45 m.
+    # docs/architecture.md: 17.5 mm lens, 1358 px, 0.28 m baseline: 155 px at 2.45 m.
     assert depth_to_disparity(2.45, focal_px=1358.0, baseline_m=0.28) == pytest.approx(155.2, abs=0.1)
     out = depth_to_disparity(np.array([2.0, 0.0, np.inf, -1.0]), focal_px=1000.0, baseline_m=0.28)
     np.testing.assert_allclose(out[0], 140.0)

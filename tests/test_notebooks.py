@@ -16,11 +16,12 @@ import nbformat
 import numpy as np
 import pytest
 
-from vsrlib import evaluate, head
-from vsrlib import reproduce as rp
+from vsrlib import evaluate
+from vsrlib.common import head
+from vsrlib.study import reproduce as rp
 from vsrlib.__main__ import main
-from vsrlib.render import VirtualHead
-from vsrlib.scene import load_scene, scene_from_dict
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene, scene_from_dict
 
 CONFIG = rp.load_config(rp.DEFAULT_CONFIG)
 # Claims the reproduction measures but may honestly not meet (the report says so): the
@@ -93,7 +94,7 @@ def test_01_imaging_system(quick_results):
 # ------------------------------------------------------------------ 00 explore
 @pytest.mark.notebooks
 def test_00_explore(quick_results):
-    from vsrlib.explore import CONTROLS
+    from vsrlib.study.explore import CONTROLS
 
     m = metrics_of(quick_results, "00_explore")
     # the widget tree was built headless: all nine motor controls, and no command refused
@@ -124,7 +125,7 @@ def test_00_explore(quick_results):
 # --------------------------------------------------------------- 02 focus search
 @pytest.mark.notebooks
 def test_02_focus_search(quick_results):
-    from vsrlib.calibration import LensCalibration
+    from vsrlib.observer.cues.calibration import LensCalibration
 
     m = metrics_of(quick_results, "02_focus_search")
     # issue 3: median |depth error| at 105 mm f/2.8, 1 grey level, 2.0..3.6 m, within 0.3 %
@@ -205,9 +206,9 @@ def test_06_frontal_failure(quick_results):
 # ------------------------------------------------------- 07 integration ablation
 @pytest.mark.notebooks
 def test_07_integration_ablation(quick_results):
-    from vsrlib.ablation import SINGLE_CUE_METHODS
-    from vsrlib.optics import focal_length_px
-    from vsrlib.surface_map import directions_from_angles
+    from vsrlib.observer.ablation import SINGLE_CUE_METHODS
+    from vsrlib.common.optics import focal_length_px
+    from vsrlib.observer.map.surface_map import directions_from_angles
 
     m = metrics_of(quick_results, "07_integration_ablation")
     a = m["ablation"]

@@ -1,4 +1,4 @@
-"""The active reconstruction loop (vsrlib.reconstruct) against ground truth.
+"""The active reconstruction loop (vsrlib.observer.loop) against ground truth.
 
 The lab runs are short (two fixations, the paper's first two: the barrel after an
 occlusion found by focus, then the wall after an occlusion found from the map before the
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 
 from vsrlib import evaluate
-from vsrlib import reconstruct as rc
-from vsrlib.fixation import optic_point
-from vsrlib.head import HeadState, camera2home
-from vsrlib.matching import disparity_to_points
-from vsrlib.optics import PRINCIPAL_POINT, focal_length_px
-from vsrlib.render import VirtualHead
-from vsrlib.scene import scene_from_dict
-from vsrlib.stereo import LocalSurface, SeedGrid
-from vsrlib.surface_map import SurfaceMap, patch_from_camera_points
+from vsrlib.observer import loop as rc
+from vsrlib.observer.fixate.fixation import optic_point
+from vsrlib.common.head import HeadState, camera2home
+from vsrlib.observer.cues.matching import disparity_to_points
+from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import scene_from_dict
+from vsrlib.observer.estimate.stereo import LocalSurface, SeedGrid
+from vsrlib.observer.map.surface_map import SurfaceMap, patch_from_camera_points
 
 LAB_SEED = 3
 
@@ -191,7 +191,7 @@ class _SideRecorder:
 
 def _barrel_map(world):
     """A map holding the true barrel surface the left camera sees at pan 0 (test-only, from truth)."""
-    from vsrlib.surface_map import SurfacePatch
+    from vsrlib.observer.map.surface_map import SurfacePatch
 
     state = HeadState()
     P = world.truth.points_home("left", state)
@@ -255,7 +255,7 @@ def test_reliable_points_drop_pixels_near_disparity_jumps_and_holes():
     np.testing.assert_array_equal(keep_all, valid)
     with pytest.raises(ValueError, match="edge_margin_px must be an integer in 0..100"):
         rc.reliable_stereo_points(s, edge_margin_px=-1)
-    with pytest.raises(TypeError, match="local_surface must be a vsrlib.stereo.LocalSurface"):
+    with pytest.raises(TypeError, match="local_surface must be a vsrlib.observer.estimate.stereo.LocalSurface"):
         rc.reliable_stereo_points(d)
 
 
@@ -387,6 +387,6 @@ def test_reconstruct_rejects_bad_options_before_moving(lab_scene, calibration):
     for kwargs, error, match in cases:
         with pytest.raises(error, match=match):
             rc.reconstruct(dev, calibration, progress=False, **kwargs)
-    with pytest.raises(TypeError, match="calibration must be a vsrlib.calibration.LensCalibration"):
+    with pytest.raises(TypeError, match="calibration must be a vsrlib.observer.cues.calibration.LensCalibration"):
         rc.reconstruct(dev, "calibration.json", progress=False)
     assert dev.frames_grabbed == 0 and dev.state == HeadState()

@@ -1,4 +1,4 @@
-"""The virtual imaging system (Section 6.1; DESIGN.md, "Images"), against truth computed
+"""The virtual imaging system (Section 6.1; docs/architecture.md, "Images"), against truth computed
 here, independently of the renderer.
 
 * depth: our own pinhole camera (pan, tilt, vergence worked out by hand) and our own
@@ -18,12 +18,12 @@ import pytest
 from scipy import ndimage, optimize
 from scipy.special import j1
 
-from vsrlib import optics
-from vsrlib.head import (PAN_STEP_RAD, TILT_STEP_RAD, VERGENCE_STEP_RAD, HeadState, command,
+from vsrlib.common import optics
+from vsrlib.common.head import (PAN_STEP_RAD, TILT_STEP_RAD, VERGENCE_STEP_RAD, HeadState, command,
                          left_cam2home, right_cam2home)
-from vsrlib.render import VirtualHead, centre_window
-from vsrlib.scene import scene_from_dict
-from vsrlib.transforms import invert_transform, transform_points
+from vsrlib.world.render import VirtualHead, centre_window
+from vsrlib.world.scene import scene_from_dict
+from vsrlib.common.transforms import invert_transform, transform_points
 
 DEG = math.pi / 180.0
 PITCH = 6.6e-3 / 512
@@ -103,7 +103,7 @@ def hit_barrel(o, d, cx=0.02, cz=2.62, r=0.12, y0=-0.35, y1=0.30):
 
 
 def own_lab_raycast(o, d):
-    """(name, range) of the nearest lab-scene surface along a ray, from DESIGN.md's table."""
+    """(name, range) of the nearest lab-scene surface along a ray, from docs/architecture.md's table."""
     candidates = {
         "rear_wall": hit_plane_z(o, d, 3.6, (-3.0, 3.0), (-1.5, 1.0)),
         "table": hit_box(o, d, (-1.2, 0.30, 2.00), (1.2, 1.00, 3.40)),

@@ -1,4 +1,4 @@
-"""The reproduction runner (vsrlib.reproduce): config, order, parameters, failures, report.
+"""The reproduction runner (vsrlib.study.reproduce): config, order, parameters, failures, report.
 
 Most runner behaviour is tested on tiny notebooks written into a temporary folder
 with a temporary config; the failure and determinism checks use the real notebook 01
@@ -15,7 +15,7 @@ import nbformat
 import pytest
 from papermill.cli import _resolve_type
 
-from vsrlib import reproduce as rp
+from vsrlib.study import reproduce as rp
 from vsrlib.__main__ import main
 
 NB01 = "01_imaging_system"

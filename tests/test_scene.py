@@ -1,7 +1,7 @@
-"""Scenes: validated scene files, analytic ray casting, textures (DESIGN.md, "The lab scene").
+"""Scenes: validated scene files, analytic ray casting, textures (docs/architecture.md, "The lab scene").
 
 Intersections are checked against line-plane and line-cylinder algebra written out
-here, independently of :mod:`vsrlib.scene`.
+here, independently of :mod:`vsrlib.world.scene`.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.scene import Box, Cylinder, Plane, SceneError, load_scene, scene_from_dict
-from vsrlib.texture import Texture, albedo
+from vsrlib.world.scene import Box, Cylinder, Plane, SceneError, load_scene, scene_from_dict
+from vsrlib.world.texture import Texture, albedo
 
 # --------------------------------------------------------------------- scene files
 GOOD = """\

@@ -1,11 +1,11 @@
-"""Several initial disparity estimates per pixel (vsrlib.seed_hypotheses)."""
+"""Several initial disparity estimates per pixel (vsrlib.observer.estimate.seed_hypotheses)."""
 
 import cv2
 import numpy as np
 import pytest
 
-from vsrlib import seed_hypotheses as sh
-from vsrlib import stereo
+from vsrlib.observer.estimate import seed_hypotheses as sh
+from vsrlib.observer.estimate import stereo
 
 
 def test_cell_and_neighbour_hypotheses_follow_the_grid():

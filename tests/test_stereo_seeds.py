@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vsrlib.stereo import (depth_classes, frontal_seeds, full_grid_seeds, grid_cell_of,
+from vsrlib.observer.estimate.stereo import (depth_classes, frontal_seeds, full_grid_seeds, grid_cell_of,
                            largest_uniform_rectangle, paper_seeds, prior_disparity)
 
 

@@ -8,9 +8,9 @@ import os
 import numpy as np
 import pytest
 
-from vsrlib import head
-from vsrlib import surface_map as sm
-from vsrlib.transforms import invert_transform, transform_points
+from vsrlib.common import head
+from vsrlib.observer.map import surface_map as sm
+from vsrlib.common.transforms import invert_transform, transform_points
 
 DEG = math.pi / 180.0
 STATE = head.HeadState()
@@ -333,7 +333,7 @@ def test_occlusion_prediction_on_the_geometry_of_figure_3():
 
 
 def head_project(cam2home, P_home):
-    from vsrlib.optics import project
+    from vsrlib.common.optics import project
     return project(transform_points(invert_transform(cam2home), np.asarray(P_home, float)), ZOOM)
 
 

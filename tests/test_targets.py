@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib import head
-from vsrlib import surface_map as sm
-from vsrlib import targets as tg
+from vsrlib.common import head
+from vsrlib.observer.map import surface_map as sm
+from vsrlib.observer.select import targets as tg
 
 DEG = math.pi / 180.0
 STATE = head.HeadState()

@@ -1,6 +1,6 @@
 """Kinematics of the head (Section 2.2.1, Figure 1) and the 4 x 4 transform helpers.
 
-Expected values come from the geometry of DESIGN.md worked out here by hand (optic
+Expected values come from the geometry of docs/architecture.md worked out here by hand (optic
 points 0.28 m apart on the platform's right axis, pan about home y, tilt about the
 panned x axis, vergence about each camera's own vertical axis), not from the code
 under test.
@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.head import BASELINE_M, HeadState, command, left_cam2home, right_cam2home
-from vsrlib.transforms import (invert_transform, rotate_vectors, rotation_x, rotation_y, transform_from,
+from vsrlib.common.head import BASELINE_M, HeadState, command, left_cam2home, right_cam2home
+from vsrlib.common.transforms import (invert_transform, rotate_vectors, rotation_x, rotation_y, transform_from,
                                transform_points)
 
 DEG = math.pi / 180.0

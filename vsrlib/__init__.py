@@ -3,14 +3,16 @@
 A reproduction of A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic
 integration of focus, camera vergence, and stereo", ICCV 1988.
 
-World and observer are separate (see DESIGN.md):
+The packages (docs/architecture.md has the whole picture):
 
-* the world: :mod:`vsrlib.scene` (analytic scene, ground truth), :mod:`vsrlib.render`
-  (the virtual head that makes images), reached by the algorithm only through a
-  :class:`vsrlib.render.HeadDevice`, which grabs images and reports motor positions;
-* the observer: :mod:`vsrlib.head` (motor state and kinematics, which the real system
-  knew too), :mod:`vsrlib.optics` (the datasheet optics), and the algorithm modules;
-* :mod:`vsrlib.evaluate`, the only code that reads truth and estimates together.
+* :mod:`vsrlib.world`: the simulated scene and the virtual head that images it;
+* :mod:`vsrlib.common`: what both sides know (head kinematics and motors, optics,
+  transforms, argument checks, file writing);
+* :mod:`vsrlib.observer`: the paper's algorithm, by cue and by the three steps of
+  Section 5; it holds only a :class:`vsrlib.observer.device.HeadDevice`;
+* :mod:`vsrlib.evaluate`: the only code that reads truth and estimates together;
+* :mod:`vsrlib.figures`: plotting for the notebooks;
+* :mod:`vsrlib.study`: the drivers (notebook runner, command line, exploration widget).
 
 Units inside the code are metres and radians; degrees appear only at the edges.
 """

@@ -3,8 +3,8 @@
 Commands are argparse subcommands, each added by its module's ``add_subparser``:
 
 * ``reproduce``: run the notebooks headless into ``results/`` and write the report
-  (:mod:`vsrlib.reproduce`);
-* ``reconstruct``: the active reconstruction of Section 5 on a scene (:mod:`vsrlib.cli_reconstruct`).
+  (:mod:`vsrlib.study.reproduce`);
+* ``reconstruct``: the active reconstruction of Section 5 on a scene (:mod:`vsrlib.study.cli_reconstruct`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import cli_reconstruct, reproduce
+from vsrlib.study import cli_reconstruct
+from vsrlib.study import reproduce
 
 
 def build_parser() -> argparse.ArgumentParser:

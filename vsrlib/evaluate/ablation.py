@@ -1,6 +1,6 @@
 """The integration ablation scored against ground truth (the abstract's claim).
 
-:mod:`vsrlib.ablation` builds one map per method on the observer's side; this module
+:mod:`vsrlib.observer.ablation` builds one map per method on the observer's side; this module
 runs it on fresh worlds of one scene and scores every map the same way
 (:mod:`vsrlib.evaluate.mapping`):
 
@@ -33,10 +33,10 @@ import math
 import numpy as np
 import pandas as pd
 
-from ..ablation import DEFAULT_METHODS, METHOD_DESCRIPTIONS, SINGLE_CUE_METHODS, Ablation, MethodRun, run_methods
-from ..scene import Scene
-from ..surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field
-from .mapping import coverage, depth_errors, map_errors
+from vsrlib.observer.ablation import DEFAULT_METHODS, METHOD_DESCRIPTIONS, SINGLE_CUE_METHODS, Ablation, MethodRun, run_methods
+from vsrlib.world.scene import Scene
+from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field
+from vsrlib.evaluate.mapping import coverage, depth_errors, map_errors
 
 __all__ = ["ABLATION_COLUMNS", "PAIRED_COLUMNS", "ACCURACY_CODES", "ablation_table", "accuracy_grid",
            "paired_errors", "ablation_verdict", "ablation_metrics", "ablation_summary", "run_ablation"]
@@ -56,7 +56,7 @@ ACCURACY_CODES = {0: "no estimate", 1: "within 1 %", 2: "1 to 5 %", 3: "over 5 %
 def _truth(truth):
     if isinstance(truth, Scene) or isinstance(getattr(truth, "scene", None), Scene) or callable(truth):
         return truth
-    raise TypeError("truth must be a vsrlib.scene.Scene, a GroundTruth (world.truth) or a function of directions, "
+    raise TypeError("truth must be a vsrlib.world.scene.Scene, a GroundTruth (world.truth) or a function of directions, "
                     f"got {type(truth).__name__}")
 
 
@@ -65,7 +65,7 @@ def _runs(ablation) -> dict:
         return ablation.runs
     if isinstance(ablation, dict) and all(isinstance(r, MethodRun) for r in ablation.values()):
         return ablation
-    raise TypeError(f"ablation must be a vsrlib.ablation.Ablation or a dict of MethodRun, got {type(ablation).__name__}")
+    raise TypeError(f"ablation must be a vsrlib.observer.ablation.Ablation or a dict of MethodRun, got {type(ablation).__name__}")
 
 
 def ablation_table(ablation, truth, *, field=FIELD_OF_INTEREST_RAD, tolerance: float = 0.01,
@@ -296,9 +296,9 @@ def run_ablation(scene: Scene, calibration, *, seed: int = 0, noise_sigma: float
                  **options):
     """The whole ablation on one scene: fresh worlds, the methods, the table.
 
-    Every method gets its own :class:`~vsrlib.render.VirtualHead` of ``scene`` with
+    Every method gets its own :class:`~vsrlib.world.render.VirtualHead` of ``scene`` with
     ``seed`` and ``noise_sigma`` and sees only its device
-    (:func:`vsrlib.ablation.run_methods`); the maps are then scored against the scene
+    (:func:`vsrlib.observer.ablation.run_methods`); the maps are then scored against the scene
     (:func:`ablation_table`).
 
     Parameters
@@ -313,13 +313,13 @@ def run_ablation(scene: Scene, calibration, *, seed: int = 0, noise_sigma: float
     fixations : int
         Fixations of the integrated run.
     methods : sequence of str
-        From :data:`vsrlib.ablation.METHODS`.
+        From :data:`vsrlib.observer.ablation.METHODS`.
     field : (az_min, az_max, el_min, el_max), rad
         Field of interest of the scores.
     return_ablation : bool
-        Also return the :class:`~vsrlib.ablation.Ablation` (maps, scan, reconstruction).
+        Also return the :class:`~vsrlib.observer.ablation.Ablation` (maps, scan, reconstruction).
     **options
-        Further options of :func:`vsrlib.ablation.run_methods` (``fine_grid``,
+        Further options of :func:`vsrlib.observer.ablation.run_methods` (``fine_grid``,
         ``focus_f_number``, ``frontal_depth_m``, ``uniform_disparity_px``,
         ``reconstruct_options``, ``progress``).
 
@@ -334,10 +334,10 @@ def run_ablation(scene: Scene, calibration, *, seed: int = 0, noise_sigma: float
     ----------
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, the abstract and Sections 3, 6.3, 7.
     """
-    from ..render import VirtualHead
+    from vsrlib.world.render import VirtualHead
 
     if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a vsrlib.scene.Scene (see vsrlib.scene.load_scene), got {type(scene).__name__}")
+        raise TypeError(f"scene must be a vsrlib.world.scene.Scene (see vsrlib.world.scene.load_scene), got {type(scene).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 

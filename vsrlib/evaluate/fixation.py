@@ -1,6 +1,6 @@
 """Evaluation of the fixation stage against ground truth.
 
-The fixation module (:mod:`vsrlib.fixation`) sees only images and motor positions;
+The fixation module (:mod:`vsrlib.observer.fixate.fixation`) sees only images and motor positions;
 here its record is compared with the scene: the true range of each image centre's
 surface point, whether a camera's line of sight to a target is really blocked, and
 the true distance of the surface along the platform's line of sight, against the
@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
-from ..fixation import FixationAttempt, FixationRecord, optic_point, optical_axis, vergence_point
-from ..head import SIDES, HeadState, head2home
+from vsrlib.observer.fixate.fixation import FixationAttempt, FixationRecord, optic_point, optical_axis, vergence_point
+from vsrlib.common.head import SIDES, HeadState, head2home
 
 __all__ = [
     "true_centre_hit", "true_centre_range", "line_of_sight_blocked", "blocked_sides",
@@ -197,16 +197,16 @@ def calibrate_for_fixation(*, seed: int = 0, quick: bool = False, distances_m=No
     """Calibrate the focus motors at 105 and 17.5 mm on the card of Section 6.1.
 
     For a notebook or test that runs without notebook 02's calibration file: the
-    target rig is :func:`vsrlib.evaluate.focus.calibration_target`, the measurement and
-    fit :func:`vsrlib.focus.calibrate_focus`. The distances bracket the lab scene
+    target rig is :func:`vsrlib.world.rig.calibration_target`, the measurement and
+    fit :func:`vsrlib.observer.cues.focus.calibrate_focus`. The distances bracket the lab scene
     (1.5 to 4.5 m; three in quick mode).
 
     Returns
     -------
-    calibration : vsrlib.calibration.LensCalibration
+    calibration : vsrlib.observer.cues.calibration.LensCalibration
     """
-    from ..focus import calibrate_focus
-    from .focus import calibration_target
+    from vsrlib.observer.cues.focus import calibrate_focus
+    from vsrlib.world.rig import calibration_target
 
     if distances_m is None:
         distances_m = (1.5, 2.6, 4.5) if quick else (1.5, 2.0, 2.6, 3.3, 4.5)

@@ -3,7 +3,7 @@
 Builds the calibration target of Section 6.1 (a textured frontal plane placed at known
 distances), runs the observer's focus search and calibration on it, and compares the
 results with the true distances and the hidden focus motor. The observer code in
-:mod:`vsrlib.focus` never sees any of this: it is handed only ``world.device``.
+:mod:`vsrlib.observer.cues.focus` never sees any of this: it is handed only ``world.device``.
 
 References
 ----------
@@ -19,88 +19,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..calibration import LensCalibration
-from ..head import BASELINE_M, FOCUS_STEPS, HeadState, command
-from ..render import VirtualHead, centre_window, check_window
-from ..scene import SceneError, load_scene, scene_from_dict
+from vsrlib.observer.cues.calibration import LensCalibration
+from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, HeadState, command
+from vsrlib.world.render import VirtualHead, centre_window, check_window
+from vsrlib.world.rig import calibration_rig, check_target_distance
+from vsrlib.world.scene import load_scene, scene_from_dict
 
 __all__ = [
-    "CALIBRATION_SCENE", "calibration_rig", "calibration_target", "true_focus_step", "window_depth",
+    "true_focus_step", "window_depth",
     "calibration_errors", "focus_search_errors", "exhaustive_peak", "lab_focus_states",
     "summarise_depth_errors", "focus_grid_truth", "criterion_curves", "lab_search_errors",
 ]
-
-CALIBRATION_SCENE = Path(__file__).resolve().parents[2] / "scenes" / "calibration.toml"
-"""The calibration target scene file (a frontal textured plane)."""
-
-
-def _check_distance(distance_m) -> float:
-    if isinstance(distance_m, bool) or not isinstance(distance_m, (int, float, np.integer, np.floating)):
-        raise TypeError(f"target distance must be a number of metres, got {type(distance_m).__name__} {distance_m!r}")
-    d = float(distance_m)
-    if not math.isfinite(d) or not 0.2 <= d <= 50.0:
-        raise ValueError(f"target distance {distance_m!r} m is outside the calibration rig's range 0.2..50 m")
-    return d
-
-
-def calibration_rig(distance_m: float, *, seed: int = 0, noise_sigma: float = 1.0, texture_seed: int | None = None,
-                    scene_path=None, state: HeadState | None = None) -> VirtualHead:
-    """A virtual head in front of the calibration target placed at ``distance_m``.
-
-    The target (``scenes/calibration.toml``) is moved to the frontal plane z = distance_m
-    of the home frame, so with pan 0 and parallel axes each camera sees it at depth
-    ``distance_m`` along its optical axis (the lenses are 0.14 m either side of the axis).
-
-    Parameters
-    ----------
-    distance_m : float
-        Target distance (m), 0.2..50.
-    seed : int
-        Image noise seed.
-    noise_sigma : float
-        Read noise (grey levels).
-    texture_seed : int, optional
-        Replaces the target's texture seed (a different surface pattern).
-    scene_path : path, optional
-        Scene file of the target (default :data:`CALIBRATION_SCENE`); its first object
-        must be a plane facing the cameras.
-    state : HeadState, optional
-        Initial head state.
-
-    Returns
-    -------
-    VirtualHead
-        The world; give the observer only its ``.device``.
-    """
-    d = _check_distance(distance_m)
-    path = Path(scene_path) if scene_path is not None else CALIBRATION_SCENE
-    load_scene(path)  # validates the file with its own error messages
-    data = tomllib.loads(path.read_text())
-    target = data["objects"][0]
-    if target.get("type") != "plane":
-        raise SceneError(f"{path}: objects[0] must be the target plane, got type {target.get('type')!r}")
-    target["corner"] = [float(target["corner"][0]), float(target["corner"][1]), d]
-    if texture_seed is not None:
-        target.setdefault("texture", {})["seed"] = int(texture_seed)
-    scene = scene_from_dict(data, source=f"{path} (target at {d} m)")
-    return VirtualHead(scene, seed=seed, noise_sigma=noise_sigma, state=state)
-
-
-def calibration_target(*, seed: int = 0, noise_sigma: float = 1.0, texture_seed: int | None = None,
-                       scene_path=None):
-    """A ``place_target(distance_m) -> HeadDevice`` for :func:`vsrlib.focus.calibrate_focus`.
-
-    Each placement is a new world with its own noise seed (derived from ``seed`` and the
-    distance in millimetres), so no two placements share noise.
-    """
-    def place_target(distance_m: float):
-        d = _check_distance(distance_m)
-        world = calibration_rig(d, seed=int(seed) * 100_003 + int(round(d * 1000)), noise_sigma=noise_sigma,
-                                texture_seed=texture_seed, scene_path=scene_path)
-        return world.device
-
-    return place_target
-
 
 def window_depth(world: VirtualHead, side: str, window=None, state: HeadState | None = None) -> float:
     """Median true depth (m, along the optical axis) of the surfaces seen in a window."""
@@ -160,7 +89,7 @@ def calibration_errors(calibration: LensCalibration, world: VirtualHead, distanc
 def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: float = 0.105, f_number: float = 2.8,
                         noise_sigma: float = 1.0, criteria=("tenengrad",), seed: int = 0, texture_seed: int = 41,
                         side: str = "left", **search_options) -> list[dict]:
-    """Run :func:`vsrlib.focus.search_focus` on the target at each true distance; compare.
+    """Run :func:`vsrlib.observer.cues.focus.search_focus` on the target at each true distance; compare.
 
     The target uses a texture (``texture_seed``) different from the calibration's, so the
     errors include the effect of a new surface pattern.
@@ -172,11 +101,11 @@ def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: fl
         noise_sigma, found, step, true_step, depth_m, rel_error (signed fraction, NaN if
         not found), confidence, frames.
     """
-    from ..focus import search_focus  # observer code, run here on the world's device
+    from vsrlib.observer.cues.focus import search_focus  # observer code, run here on the world's device
 
     rows = []
     for i, d in enumerate(distances_m):
-        d = _check_distance(d)
+        d = check_target_distance(d)
         world = calibration_rig(d, seed=int(seed) * 100_003 + 7919 * i + 1, noise_sigma=noise_sigma,
                                 texture_seed=texture_seed,
                                 state=command(HeadState(), zoom=zoom_m, f_number=f_number, focus=FOCUS_STEPS // 2))
@@ -240,7 +169,7 @@ def lab_focus_states(world: VirtualHead, *, zoom_m: float = 0.105, f_number: flo
 
 
 def focus_grid_truth(grid, world: VirtualHead, side: str, state: HeadState | None = None) -> dict:
-    """True depths of a :class:`vsrlib.focus.FocusGrid`'s cells, and the grid's errors.
+    """True depths of a :class:`vsrlib.observer.cues.focus.FocusGrid`'s cells, and the grid's errors.
 
     Returns
     -------
@@ -270,14 +199,14 @@ def criterion_curves(world: VirtualHead, state: HeadState, *, side: str = "left"
     """Every criterion against focus step at one head state, with the true best step.
 
     Steps: every step within ``near`` of the true best step, every ``coarse_spacing``
-    elsewhere. One frame per step serves all criteria (:func:`vsrlib.focus.sweep_criteria`).
+    elsewhere. One frame per step serves all criteria (:func:`vsrlib.observer.cues.focus.sweep_criteria`).
 
     Returns
     -------
     dict
         {"steps", "values" {criterion: (n,)}, "true_step", "depth_m"}.
     """
-    from ..focus import CRITERIA, sweep_criteria
+    from vsrlib.observer.cues.focus import CRITERIA, sweep_criteria
 
     world.device.set_state(state)
     depth = window_depth(world, side, window, state)
@@ -299,7 +228,7 @@ def lab_search_errors(world: VirtualHead, calibration: LensCalibration, *, zoom_
     dict
         name -> {"result" (FocusResult), "true_step", "true_depth_m", "rel_error"}.
     """
-    from ..focus import search_focus
+    from vsrlib.observer.cues.focus import search_focus
 
     out = {}
     for name, (state, depth) in lab_focus_states(world, zoom_m=zoom_m, f_number=f_number).items():

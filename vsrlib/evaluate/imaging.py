@@ -27,11 +27,11 @@ import pandas as pd
 from scipy.optimize import minimize_scalar
 from scipy.special import j1
 
-from ..head import HeadState, camera2home, command
-from ..optics import PIXEL_PITCH_M, SENSOR_PX, project
-from ..render import GroundTruth, VirtualHead, centre_window
-from ..scene import Scene, scene_from_dict
-from ..transforms import invert_transform, transform_points
+from vsrlib.common.head import HeadState, camera2home, command
+from vsrlib.common.optics import PIXEL_PITCH_M, SENSOR_PX, project
+from vsrlib.world.render import GroundTruth, VirtualHead, centre_window
+from vsrlib.world.scene import Scene, scene_from_dict
+from vsrlib.common.transforms import invert_transform, transform_points
 
 __all__ = [
     "first_hit",
@@ -70,7 +70,7 @@ def first_hit(scene: Scene, origin_home, toward_home) -> dict:
         ``range_m`` (distance from the origin, inf on a miss), ``normal_home``.
     """
     if not isinstance(scene, Scene):
-        raise TypeError(f"scene must be a vsrlib.scene.Scene, got {type(scene).__name__}")
+        raise TypeError(f"scene must be a vsrlib.world.scene.Scene, got {type(scene).__name__}")
     origin = np.asarray(origin_home, float).reshape(3)
     direction = _unit(np.asarray(toward_home, float).reshape(3) - origin)
     hit = scene.raycast(origin, direction[None])
@@ -123,7 +123,7 @@ def left_centre_visibility(truth: GroundTruth, state: HeadState) -> dict:
        of the right camera".
     """
     if not isinstance(truth, GroundTruth):
-        raise TypeError(f"truth must be a vsrlib.render.GroundTruth (VirtualHead.truth), got {type(truth).__name__}")
+        raise TypeError(f"truth must be a vsrlib.world.render.GroundTruth (VirtualHead.truth), got {type(truth).__name__}")
     if not isinstance(state, HeadState):
         raise TypeError(f"state must be a HeadState, got {type(state).__name__}")
     scene = truth.scene

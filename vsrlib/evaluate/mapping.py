@@ -1,15 +1,15 @@
 """Evaluation of the composite surface map against ground truth.
 
 Truth is the range from the home origin along a direction, found by casting a ray
-from the origin into the scene (:meth:`vsrlib.scene.Scene.raycast`). An estimate is
+from the origin into the scene (:meth:`vsrlib.world.scene.Scene.raycast`). An estimate is
 compared with the truth along *its own* direction (the direction of the cell's mean
 point), so that the comparison does not suffer from the cell's size: on the table
 top, seen at grazing incidence, the range changes by up to 2% across one 0.1 deg
 cell.
 
-Directions follow :mod:`vsrlib.surface_map`: azimuth positive to the right (+x),
+Directions follow :mod:`vsrlib.observer.map.surface_map`: azimuth positive to the right (+x),
 elevation positive up (-y), direction ``(sin az cos el, -sin el, cos az cos el)``.
-The field of interest is a rectangle of azimuth and elevation (DESIGN.md:
+The field of interest is a rectangle of azimuth and elevation (docs/architecture.md:
 -30..30 deg by -10..10 deg); its directions are the centres of the map's grid cells
 inside it, counted uniformly (over +-10 deg of elevation the solid angle of a cell
 changes by 1.5%, which we ignore).
@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from ..scene import Scene
-from ..surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field, directions_from_angles
+from vsrlib.world.scene import Scene
+from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field, directions_from_angles
 
 __all__ = ["true_ranges", "map_errors", "coverage", "depth_errors"]
 
@@ -53,7 +53,7 @@ def _truth_function(truth):
                                  f"got shape {np.shape(out)}")
             return ranges, ids
         return call, None
-    raise TypeError("truth must be a vsrlib.scene.Scene, an object with a .scene (GroundTruth), or a function "
+    raise TypeError("truth must be a vsrlib.world.scene.Scene, an object with a .scene (GroundTruth), or a function "
                     f"of directions (N, 3) returning true ranges (N,) in m; got {type(truth).__name__}")
 
 

@@ -1,7 +1,7 @@
 """Evaluation of the local surface patch (seeded stereo) against ground truth.
 
-:mod:`vsrlib.stereo` sees only the images and motor positions; here its
-:class:`~vsrlib.stereo.LocalSurface` is compared with the truth of the head state
+:mod:`vsrlib.observer.estimate.stereo` sees only the images and motor positions; here its
+:class:`~vsrlib.observer.estimate.stereo.LocalSurface` is compared with the truth of the head state
 it was grabbed in (``world.truth`` with ``local_surface.state``): the true depth,
 object and surface normal of every left-image pixel, and whether the right camera
 sees the same surface point.
@@ -32,9 +32,9 @@ import math
 
 import numpy as np
 
-from ..head import BASELINE_M, camera2home
-from ..optics import PRINCIPAL_POINT, focal_length_px, pixel_directions
-from ..transforms import invert_transform, rotate_vectors, transform_points
+from vsrlib.common.head import BASELINE_M, camera2home
+from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px, pixel_directions
+from vsrlib.common.transforms import invert_transform, rotate_vectors, transform_points
 
 __all__ = [
     "surface_truth", "object_mask", "patch_errors", "coverage_by_object", "window_holds_truth", "object_table",
@@ -50,7 +50,7 @@ def _ground_truth(truth):
     """A GroundTruth from a VirtualHead (``.truth``) or a GroundTruth itself."""
     gt = getattr(truth, "truth", truth)
     if not all(hasattr(gt, name) for name in ("maps", "depth_map", "raycast", "scene")):
-        raise TypeError("truth must be a vsrlib.render.VirtualHead or its GroundTruth (world.truth), "
+        raise TypeError("truth must be a vsrlib.world.render.VirtualHead or its GroundTruth (world.truth), "
                         f"got {type(truth).__name__}")
     return gt
 
@@ -58,7 +58,7 @@ def _ground_truth(truth):
 def _check_surface(local_surface):
     for name in ("P_left", "valid", "state", "disparity"):
         if not hasattr(local_surface, name):
-            raise TypeError(f"local_surface must be a vsrlib.stereo.LocalSurface (it lacks .{name}), "
+            raise TypeError(f"local_surface must be a vsrlib.observer.estimate.stereo.LocalSurface (it lacks .{name}), "
                             f"got {type(local_surface).__name__}")
     return local_surface
 
@@ -236,7 +236,7 @@ def window_holds_truth(local_surface, truth, *, truth_maps: dict | None = None) 
     """Share of each object's pixels whose true disparity lies inside the search window.
 
     The window at a pixel is ``round(prior) - h + 1 .. round(prior) + h - 1`` px (its
-    edges are rejected by the matcher, :mod:`vsrlib.matching` test (i)), with
+    edges are rejected by the matcher, :mod:`vsrlib.observer.cues.matching` test (i)), with
     ``h = local_surface.half_width``; a masked-out pixel has none. This is *why* a
     seed recovers a surface or not: stereo cannot find a disparity it never searches.
 

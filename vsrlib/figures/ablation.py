@@ -1,7 +1,7 @@
 """Figures of the integration ablation (notebook 07): bars per method, maps side by side.
 
 The bars are drawn from the table of :func:`vsrlib.evaluate.ablation.ablation_table`; the
-panoramas from each method's :class:`~vsrlib.surface_map.SurfaceMap` (range-coloured, one
+panoramas from each method's :class:`~vsrlib.observer.map.surface_map.SurfaceMap` (range-coloured, one
 colour scale for all) and, for the accuracy panels, from the codes of
 :func:`vsrlib.evaluate.ablation.accuracy_grid` (computed against truth by the caller).
 Panoramas are in azimuth and elevation about home, azimuth to the right and elevation
@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.patches import Patch, Rectangle
 
-from ..surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field
+from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field
 
 __all__ = ["CUE_COLOURS", "plot_ablation_bars", "plot_ablation_panoramas", "plot_ablation_accuracy"]
 

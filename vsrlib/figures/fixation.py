@@ -1,7 +1,7 @@
 """Figures of the fixation notebook: Figure 2 on the run's geometry, the NCC curve,
 Figures 6 and 7 (fixated pairs).
 
-Every figure is drawn from a :class:`vsrlib.fixation.FixationRecord` (the run's
+Every figure is drawn from a :class:`vsrlib.observer.fixate.fixation.FixationRecord` (the run's
 actual motor states, focus ranges and points); the scene is used only to draw the
 objects' outlines.
 
@@ -18,8 +18,8 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..fixation import FixationRecord, optic_point, optical_axis
-from ..head import BASELINE_M, HeadState
+from vsrlib.observer.fixate.fixation import FixationRecord, optic_point, optical_axis
+from vsrlib.common.head import BASELINE_M, HeadState
 
 __all__ = ["draw_scene_top", "plot_figure2", "plot_ncc_curve", "plot_pair", "plot_range_agreement"]
 

@@ -20,9 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Arc, Circle, Polygon, Rectangle  # noqa: E402
 
-from ..head import HeadState, camera2home, head2home  # noqa: E402
-from ..optics import PIXEL_PITCH_M, SENSOR_PX, blur_diameter_px  # noqa: E402
-from ..transforms import transform_points  # noqa: E402
+from vsrlib.common.head import HeadState, camera2home, head2home  # noqa: E402
+from vsrlib.common.optics import PIXEL_PITCH_M, SENSOR_PX, blur_diameter_px  # noqa: E402
+from vsrlib.common.transforms import transform_points  # noqa: E402
 
 __all__ = [
     "vergence_geometry",

@@ -1,8 +1,8 @@
 """Figures of the six-fixation notebook: Figures 3, 9 and 10, coverage, 3-D views.
 
-Everything is drawn from what the observer built (a :class:`vsrlib.surface_map.SurfaceMap`,
-a :class:`vsrlib.reconstruct.Reconstruction`, an
-:class:`vsrlib.surface_map.OcclusionPrediction`); figures of merit computed against
+Everything is drawn from what the observer built (a :class:`vsrlib.observer.map.surface_map.SurfaceMap`,
+a :class:`vsrlib.observer.loop.Reconstruction`, an
+:class:`vsrlib.observer.map.surface_map.OcclusionPrediction`); figures of merit computed against
 truth are passed in as tables.
 
 Maps are shown as panoramas over the direction grid about home: azimuth to the right,
@@ -25,9 +25,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..head import BASELINE_M, ZOOM_MIN_M
-from ..optics import focal_length_px
-from ..surface_map import FIELD_OF_INTEREST_RAD, OcclusionPrediction, SurfaceMap, angles_from_points, check_field
+from vsrlib.common.head import BASELINE_M, ZOOM_MIN_M
+from vsrlib.common.optics import focal_length_px
+from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, OcclusionPrediction, SurfaceMap, angles_from_points, check_field
 
 __all__ = ["disparity_like", "plot_map_panorama", "plot_map_after", "plot_figure3", "plot_fixation_top_view",
            "plot_coverage", "plot_map_3d", "render_map_pyvista", "plot_map_3d_view"]
@@ -175,7 +175,7 @@ def plot_figure3(prediction: OcclusionPrediction, surface_map: SurfaceMap, left_
     Parameters
     ----------
     prediction : OcclusionPrediction
-        From :func:`vsrlib.surface_map.predict_occlusion` for the same map and poses.
+        From :func:`vsrlib.observer.map.surface_map.predict_occlusion` for the same map and poses.
     surface_map : SurfaceMap
     left_cam2home, right_cam2home : (4, 4) ndarray
     left_image, right_image : (H, W) uint8 ndarray, optional

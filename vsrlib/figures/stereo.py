@@ -1,6 +1,6 @@
 """Figures of the stereo notebooks (04 focus grid and stereo, 06 frontal failure).
 
-Drawn from :class:`vsrlib.stereo.LocalSurface` objects; truth arrays, where a figure
+Drawn from :class:`vsrlib.observer.estimate.stereo.LocalSurface` objects; truth arrays, where a figure
 sets an estimate beside the truth, come from :mod:`vsrlib.evaluate.stereo` and are
 passed in.
 
@@ -18,7 +18,7 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..stereo import depth_classes
+from vsrlib.observer.estimate.stereo import depth_classes
 
 __all__ = [
     "plot_focus_grids", "plot_seed_mask", "plot_disparity_map", "plot_patch_3d", "render_patch_pyvista",
@@ -348,7 +348,7 @@ def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 
 
 def plot_motorcycle_table(table):
     """Bad-2.0 and density of each method on Motorcycle (a table of
-    :func:`vsrlib.realdata.compare_on_motorcycle`)."""
+    :func:`vsrlib.evaluate.motorcycle.compare_on_motorcycle`)."""
     panels = [("bad2", "bad-2.0 (missing counts as bad)"), ("density", "density")]
     if "seconds" in table:
         panels.append(("seconds", "median wall time (s, not in metrics)"))

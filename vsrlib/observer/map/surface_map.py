@@ -4,7 +4,7 @@ Each fixation yields a local surface patch (stereo, focus or vergence estimates 
 left camera's frame). Section 5, step 3.3 of the paper merges it into an evolving
 composite map "by simple rigid rotations and translations of 3D surface patches to a
 home coordinate system"; step 1 examines that map for occlusions (Figure 3) and for
-its border, from which the next target is chosen (:mod:`vsrlib.targets`).
+its border, from which the next target is chosen (:mod:`vsrlib.observer.select.targets`).
 
 Representation
 --------------
@@ -68,10 +68,11 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from . import head as _head
-from .optics import SENSOR_PX, focal_length_px, pixel_directions, project
-from .results import atomic_write_text
-from .transforms import invert_transform, transform_points
+from vsrlib.common.validate import check_side
+from vsrlib.common import head as _head
+from vsrlib.common.optics import SENSOR_PX, focal_length_px, pixel_directions, project
+from vsrlib.common.files import atomic_write_text
+from vsrlib.common.transforms import invert_transform, transform_points
 
 __all__ = [
     "CUES", "DEFAULT_RESOLUTION_RAD", "FIELD_OF_INTEREST_RAD", "SurfacePatch", "MergeReport",
@@ -87,7 +88,7 @@ DEFAULT_RESOLUTION_RAD = math.radians(0.1)
 """Default cell size of the direction grid (rad), 0.1 deg."""
 
 FIELD_OF_INTEREST_RAD = (math.radians(-30.0), math.radians(30.0), math.radians(-10.0), math.radians(10.0))
-"""The field of interest (DESIGN.md): (az_min, az_max, el_min, el_max) in rad about home."""
+"""The field of interest (docs/architecture.md): (az_min, az_max, el_min, el_max) in rad about home."""
 
 _FORMAT_VERSION = 1
 _MIN_RANGE_M = 1e-6
@@ -1059,7 +1060,7 @@ class SurfaceMap:
 
     def save(self, path) -> Path:
         """Save to ``path`` (``.npz``, atomically): grid parameters and mapped cells only."""
-        from .results import save_array
+        from vsrlib.common.files import save_array
 
         path = Path(path)
         if path.suffix != ".npz":
@@ -1180,7 +1181,7 @@ class OcclusionPrediction:
 
     def pixel_mask(self, side: str) -> np.ndarray:
         """(H, W) bool over the full ``side`` image: pixels hidden from the other camera."""
-        mask = self.hidden_from_right if _head._check_side(side) == "left" else self.hidden_from_left
+        mask = self.hidden_from_right if check_side(side) == "left" else self.hidden_from_left
         full = np.repeat(np.repeat(mask, self.bin_px, axis=0), self.bin_px, axis=1)
         return full[: self.image_shape[0], : self.image_shape[1]]
 
@@ -1224,7 +1225,7 @@ def predict_occlusion(surface_map: SurfaceMap, left_cam2home, right_cam2home, zo
                       row_tolerance: int = 1, depth_samples: int = 5) -> OcclusionPrediction:
     """Predict occlusion regions by projecting the map onto both image planes (Figure 3).
 
-    The map's points are projected (pinhole, :func:`vsrlib.optics.project`) into
+    The map's points are projected (pinhole, :func:`vsrlib.common.optics.project`) into
     both cameras of a head state and z-buffered into square bins of ``bin_px``
     pixels, each keeping the segment (:meth:`SurfaceMap.segments`) of its nearest
     point. Along each bin row, consecutive labelled bins of two different segments
@@ -1238,7 +1239,7 @@ def predict_occlusion(surface_map: SurfaceMap, left_cam2home, right_cam2home, zo
     pixels' rays to depths sampled between the depths of the two bounding
     segments (the hidden scene lies between the occluder and the surface behind),
     and the unmapped map cells they fall in are marked; targets there are not
-    chosen (:func:`vsrlib.targets.select_target`).
+    chosen (:func:`vsrlib.observer.select.targets.select_target`).
 
     Parameters
     ----------

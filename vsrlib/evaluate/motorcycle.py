@@ -5,7 +5,7 @@ on a real rectified pair with ground truth, the Motorcycle pair that ships
 inside scikit-image (:func:`skimage.data.stereo_motorcycle`, no download).
 Its truth is a left-image disparity map in pixels with ``inf`` where unknown;
 a left pixel ``(r, c)`` matches the right pixel ``(r, c - d)``, the convention
-of :mod:`vsrlib.matching`.
+of :mod:`vsrlib.observer.cues.matching`.
 
 The seeded matcher gets what the focus grid of Abbott & Ahuja (1988),
 Section 5 step 3, would give it: one coarse disparity per cell of a 10 x 10
@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .matching import match_seeded
+from vsrlib.observer.cues.matching import match_seeded
 
 __all__ = [
     "load_motorcycle",
@@ -249,7 +249,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
         ``2 * 15 + 1 = 31`` labels fit in the 32 disparities of one
         StereoSGBM call of the opencv backend.
     backends : sequence of {"numpy", "opencv"}
-        Backends of :func:`vsrlib.matching.match_seeded` to run, each a row
+        Backends of :func:`vsrlib.observer.cues.matching.match_seeded` to run, each a row
         ``"seeded_<backend>"`` ("opencv" is the matcher's default: StereoSGBM
         per constant-prior rectangle with the lattice evidence test).  The
         baseline is :func:`sgbm_full_range` with the same block size and
@@ -268,7 +268,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
     sgbm_block_size : int, px
         Block size of the full-range StereoSGBM baseline.
     matcher_options : dict, optional
-        Further keyword options of :func:`vsrlib.matching.match_seeded`
+        Further keyword options of :func:`vsrlib.observer.cues.matching.match_seeded`
         (default: its defaults, the same as for the lab scene).
 
     Returns
@@ -287,7 +287,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
     ----------
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 5 step 3.
     """
-    from .matching import BACKENDS
+    from vsrlib.observer.cues.matching import BACKENDS
 
     if int(repeats) != repeats or repeats < 1:
         raise ValueError(f"repeats must be an integer >= 1; got {repeats!r}")

@@ -2,7 +2,7 @@
 
 The paper's focus cue (Sections 2.3, 5 and 6.3): vary the focus motor until a sharpness
 criterion over an image window is largest; the lens law, through the observer's own
-calibration (Section 6.1, :mod:`vsrlib.calibration`), turns the best step into the
+calibration (Section 6.1, :mod:`vsrlib.observer.cues.calibration`), turns the best step into the
 distance along the optical axis. Three uses, three functions:
 
 * :func:`search_focus`: the depth of the scene point at the image centre (fixation,
@@ -17,7 +17,7 @@ distance along the optical axis. Three uses, three functions:
   lens-law fit (Section 6.1).
 
 This module is observer code: it sees only the 8-bit windows a
-:class:`~vsrlib.render.HeadDevice` grabs and the motor positions it commands.
+:class:`~vsrlib.world.render.HeadDevice` grabs and the motor positions it commands.
 
 Search design
 -------------
@@ -74,10 +74,11 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from .calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model,  # noqa: F401
+from vsrlib.observer.cues.calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model,  # noqa: F401
                           zoom_key)
-from .head import F_NUMBER_MAX, F_NUMBER_MIN, F_NUMBER_STEP, FOCUS_STEPS, SIDES
-from .optics import PIXEL_PITCH_M, SENSOR_PX, centre_window, check_window
+from vsrlib.common.validate import check_side
+from vsrlib.common.head import F_NUMBER_MAX, F_NUMBER_MIN, F_NUMBER_STEP, FOCUS_STEPS, SIDES
+from vsrlib.common.optics import PIXEL_PITCH_M, SENSOR_PX, centre_window, check_window
 
 __all__ = [
     "CRITERIA", "tenengrad", "fft_high_frequency", "variance", "signal_power", "threshold_count",
@@ -378,12 +379,6 @@ def blur_px_per_step(calibration: FocusCalibration, f_number: float) -> float:
 
 
 # ----------------------------------------------------------------------- sweeping
-def _check_side(side) -> str:
-    if side not in SIDES:
-        raise ValueError(f"camera side must be one of {SIDES}, got {side!r}")
-    return side
-
-
 def _check_steps(steps, name="steps") -> np.ndarray:
     try:
         arr = np.asarray(steps)
@@ -433,7 +428,7 @@ def sweep_criteria(device, side: str, steps, *, window=None, criteria=None) -> d
     dict
         criterion name -> (n,) float array of values.
     """
-    _check_side(side)
+    check_side(side)
     steps = _check_steps(steps)
     window = _check_window(centre_window(48) if window is None else window)
     names = list(CRITERIA) if criteria is None else list(criteria)
@@ -594,14 +589,14 @@ def search_focus(device, side: str, calibration: LensCalibration, *, window=None
     ------
     ValueError
         Bad side, a window off the image or smaller than 8 px, bad options, or a zoom the
-        calibration does not cover (:class:`~vsrlib.calibration.CalibrationError`).
+        calibration does not cover (:class:`~vsrlib.observer.cues.calibration.CalibrationError`).
 
     References
     ----------
     .. [1] Abbott & Ahuja, ICCV 1988, Section 6.3 (coarse-to-fine search in a 48 x 48 centre
        window) and Section 2.3 (the lens law).
     """
-    _check_side(side)
+    check_side(side)
     window = _check_window(centre_window(48) if window is None else window)
     name, crit = _criterion(criterion)
     if not isinstance(calibration, LensCalibration):
@@ -869,7 +864,7 @@ def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10)
     ----------
     .. [1] Abbott & Ahuja, ICCV 1988, Section 5 step 3 and Section 6.3 (10 x 10 grid).
     """
-    _check_side(side)
+    check_side(side)
     name, crit = _criterion(criterion)
     if not isinstance(calibration, LensCalibration):
         raise TypeError(f"calibration must be a LensCalibration, got {type(calibration).__name__}")
@@ -929,7 +924,7 @@ def calibrate_focus(place_target, distances_m, *, zooms_m=(0.105, 0.0175), side:
     :func:`search_focus` (``search_frames`` frames) that locates the peak, then sweeps
     ``sweep_samples`` steps over +-2 peak half-widths around it, grabbing a window of
     ``cells`` x ``cells`` criterion cells of ``window`` px; the best sub-step is the median
-    of the cells' peak fits. :func:`vsrlib.calibration.fit_focus_model` fits the model.
+    of the cells' peak fits. :func:`vsrlib.observer.cues.calibration.fit_focus_model` fits the model.
 
     Parameters
     ----------
@@ -964,7 +959,7 @@ def calibrate_focus(place_target, distances_m, *, zooms_m=(0.105, 0.0175), side:
     ----------
     .. [1] Abbott & Ahuja, ICCV 1988, Section 6.1.
     """
-    _check_side(side)
+    check_side(side)
     name, crit = _criterion(criterion)
     d = np.asarray(distances_m, float).ravel()
     if d.size < 3 or not np.all(np.isfinite(d)) or np.any(d <= 0):

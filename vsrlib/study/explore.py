@@ -1,21 +1,21 @@
 """An interactive virtual head for JupyterLab: motor controls, live images, focus, fixation.
 
 :class:`ExploreHead` builds an ipywidgets tree around the observer's
-:class:`~vsrlib.render.HeadDevice`: sliders for pan, tilt, vergence (symmetric, as
+:class:`~vsrlib.world.render.HeadDevice`: sliders for pan, tilt, vergence (symmetric, as
 the paper used it, or per camera), zoom, the two focus motors and the aperture, in
 units for people (degrees, millimetres, motor steps, f-number) and converted to
-radians and metres for :func:`vsrlib.head.command`; the live left and right images
+radians and metres for :func:`vsrlib.common.head.command`; the live left and right images
 (what :meth:`HeadDevice.grab` returns, with the 48 x 48 focus window outlined); the
 focus criterion of that window in each camera (Section 6.3); a focus sweep of the
-window against focus step; an autofocus (:func:`vsrlib.focus.search_focus`); and a
-button that runs one exploratory fixation (:func:`vsrlib.fixation.fixate`, Section 5
-step 2) and one local surface (:func:`vsrlib.stereo.estimate_local_surface`, step 3)
+window against focus step; an autofocus (:func:`vsrlib.observer.cues.focus.search_focus`); and a
+button that runs one exploratory fixation (:func:`vsrlib.observer.fixate.fixation.fixate`, Section 5
+step 2) and one local surface (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface`, step 3)
 and shows the patch in 3-D.
 
 Every action is a method, so the whole tree can be driven without a browser (the
 tests and the headless notebook do that): setting a slider's ``value`` commands the
 motor exactly as dragging it does. The slider limits are the head's travel limits
-(:mod:`vsrlib.head`), and ipywidgets clamps a value to its slider's range, so a
+(:mod:`vsrlib.common.head`), and ipywidgets clamps a value to its slider's range, so a
 slider cannot command past a limit; a command refused for any other reason is shown
 as one line in the messages area, not as a traceback.
 
@@ -38,11 +38,11 @@ from functools import partial
 import cv2
 import numpy as np
 
-from . import head as headmod
-from .calibration import CalibrationError, LensCalibration
-from .focus import CRITERIA, fit_peak, search_focus, sweep_criteria
-from .head import SIDES, HeadState, MotorLimitError
-from .optics import centre_window
+from vsrlib.common import head as headmod
+from vsrlib.observer.cues.calibration import CalibrationError, LensCalibration
+from vsrlib.observer.cues.focus import CRITERIA, fit_peak, search_focus, sweep_criteria
+from vsrlib.common.head import SIDES, HeadState, MotorLimitError
+from vsrlib.common.optics import centre_window
 
 __all__ = [
     "CONTROLS", "ControlSpec", "control_specs", "control_command", "controls_from_state", "FocusSweep",
@@ -63,7 +63,7 @@ class ControlSpec:
     Attributes
     ----------
     name : str
-        The control (and, but for the unit, the :func:`vsrlib.head.command` keyword).
+        The control (and, but for the unit, the :func:`vsrlib.common.head.command` keyword).
     description : str
         Slider label.
     minimum, maximum, step : float
@@ -84,7 +84,7 @@ class ControlSpec:
 
 
 def control_specs() -> dict:
-    """The motor controls, keyed by name, with limits and steps from :mod:`vsrlib.head`.
+    """The motor controls, keyed by name, with limits and steps from :mod:`vsrlib.common.head`.
 
     Returns
     -------
@@ -118,7 +118,7 @@ CONTROLS = tuple(control_specs())
 
 
 def control_command(name: str, value) -> dict:
-    """The :func:`vsrlib.head.command` keywords (rad, m, steps) for one control's value.
+    """The :func:`vsrlib.common.head.command` keywords (rad, m, steps) for one control's value.
 
     Parameters
     ----------
@@ -237,7 +237,7 @@ def focus_sweep(device, calibration: LensCalibration | None = None, *, steps=Non
     samples : int
         Number of steps when ``steps`` is not given (3..1001).
     criterion : str
-        A name from :data:`vsrlib.focus.CRITERIA`.
+        A name from :data:`vsrlib.observer.cues.focus.CRITERIA`.
     window : (row, col, height, width), optional
         Default: the centre 48 x 48 window.
 
@@ -352,7 +352,7 @@ def plot_patch_3d(surface, *, fixation_point_home=None, max_points: int = 6000, 
     Parameters
     ----------
     surface : LocalSurface
-        From :func:`vsrlib.stereo.estimate_local_surface` (``P_home``, ``valid``).
+        From :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (``P_home``, ``valid``).
     fixation_point_home : (3,) array_like, m, optional
     max_points : int
         At most this many points are drawn (a fixed-seed subsample).
@@ -475,11 +475,11 @@ class ExploreHead:
         The observer's focus calibration (for autofocus, sweep depths and fixation).
     criterion : str
         Focus criterion shown for the centre window (a name of
-        :data:`vsrlib.focus.CRITERIA`).
+        :data:`vsrlib.observer.cues.focus.CRITERIA`).
     sweep_samples : int
         Default number of steps of a focus sweep.
     stereo_mode : str
-        Seeding of :func:`vsrlib.stereo.estimate_local_surface` (default "paper").
+        Seeding of :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (default "paper").
     use_pyvista : bool
         Also render the patch with pyvista off screen when it can.
     live : bool
@@ -518,11 +518,11 @@ class ExploreHead:
                  live: bool = True):
         import ipywidgets as widgets
 
-        from .stereo import MODES
+        from vsrlib.observer.estimate.stereo import MODES
 
         self.device = _check_device(device)
         if not isinstance(calibration, LensCalibration):
-            raise TypeError(f"calibration must be a vsrlib.calibration.LensCalibration, "
+            raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
                             f"got {type(calibration).__name__}")
         if criterion not in CRITERIA:
             raise ValueError(f"criterion must be one of {sorted(CRITERIA)}, got {criterion!r}")
@@ -643,7 +643,7 @@ class ExploreHead:
 
     # ------------------------------------------------------------ motors
     def command(self, **commands) -> HeadState | None:
-        """Command the head (keywords of :func:`vsrlib.head.command`: rad, m, steps).
+        """Command the head (keywords of :func:`vsrlib.common.head.command`: rad, m, steps).
 
         Returns the new state, or None when the head refused the command (past a
         travel limit, or malformed); the refusal is shown in :attr:`messages` and
@@ -773,7 +773,7 @@ class ExploreHead:
         -------
         dict[str, FocusResult]
             The focus motors are left at each camera's best step (see
-            :func:`vsrlib.focus.search_focus`).
+            :func:`vsrlib.observer.cues.focus.search_focus`).
         """
         out = {side: search_focus(self.device, side, self.calibration, window=self.window) for side in SIDES}
         self.sync_controls()
@@ -790,9 +790,9 @@ class ExploreHead:
     def fixate(self):
         """One exploratory fixation from the current pose, then one local surface.
 
-        Runs :func:`vsrlib.fixation.fixate` (first target: the left image centre,
+        Runs :func:`vsrlib.observer.fixate.fixation.fixate` (first target: the left image centre,
         located by focus) and, when it succeeds,
-        :func:`vsrlib.stereo.estimate_local_surface` about the fixation point; shows
+        :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` about the fixation point; shows
         the patch in 3-D and a summary.
 
         Returns
@@ -802,8 +802,8 @@ class ExploreHead:
         surface : LocalSurface or None
             None when fixation failed or the surface could not be estimated.
         """
-        from .fixation import fixate
-        from .stereo import estimate_local_surface
+        from vsrlib.observer.fixate.fixation import fixate
+        from vsrlib.observer.estimate.stereo import estimate_local_surface
 
         self.last_record = self.last_surface = None
         self.last_summary = {}

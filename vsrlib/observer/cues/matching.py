@@ -83,7 +83,7 @@ plane at 2.9 m gives 1.0% of the image valid, 0.15% of that grossly wrong
 *Sub-pixel refinement.*  Both backends estimate sub-pixel disparity by a
 parabola through whole-pixel costs, which is biased towards whole pixels.
 :func:`refine_disparity` (``refine_window``; off by default, on in the lab
-pipeline, :data:`vsrlib.stereo.REFINE_WINDOW_PX`) adds one local
+pipeline, :data:`vsrlib.observer.estimate.stereo.REFINE_WINDOW_PX`) adds one local
 least-squares step along the epipolar line: on a frontal plane between
 whole pixels the mean error falls from about 0.2 to 0.05 px; on surfaces
 slanted along the rows it does not help.  It costs about 20 ms per
@@ -586,7 +586,7 @@ def match_seeded(left, right, initial_disparity, *, half_width=6, mask=None,
         (:func:`refine_disparity`, one step, both backends; odd, 3 to 31).
         None (the default, and the matcher the Motorcycle comparison times)
         keeps the matcher's own parabola estimate.  The lab pipeline
-        (:func:`vsrlib.stereo.match_pair`) uses 9: it removes most of the
+        (:func:`vsrlib.observer.estimate.stereo.match_pair`) uses 9: it removes most of the
         pixel-locking bias (see ``benchmarks/bench_stereo.py``).
 
     Returns

@@ -1,6 +1,6 @@
 """The virtual head: images of an analytic scene through thin lenses, and its two interfaces.
 
-A frame is made in two stages (DESIGN.md, "Images"):
+A frame is made in two stages (docs/architecture.md, "Images"):
 
 1. **Pinhole ray casting** of the scene for every pixel: nearest hit, depth along
    the optical axis, object id, radiance (pre-filtered texture x Lambertian shading).
@@ -47,14 +47,15 @@ import cv2
 import numpy as np
 from scipy.special import j1
 
-from . import head as headmod
-from .head import HeadState, camera2home
+from vsrlib.common.validate import check_side
+from vsrlib.common import head as headmod
+from vsrlib.common.head import HeadState, camera2home
 # the window helpers live with the sensor in optics; re-exported here for the world's users
-from .optics import (FocusMotor, NOMINAL_FOCUS_MOTOR, PIXEL_PITCH_M, SENSOR_PX, Window,  # noqa: F401
+from vsrlib.common.optics import (FocusMotor, NOMINAL_FOCUS_MOTOR, PIXEL_PITCH_M, SENSOR_PX, Window,  # noqa: F401
                      blur_diameter_px, centre_window, check_window, focal_length_px, full_frame,
                      pixel_directions)
-from .scene import Scene
-from .transforms import rotate_vectors
+from vsrlib.world.scene import Scene
+from vsrlib.common.transforms import rotate_vectors
 
 TILE = 32
 MAX_BLUR_PX = 160.0
@@ -376,7 +377,7 @@ class VirtualHead:
         self._focus_motor = focus_motor or _TRUE_FOCUS_MOTOR
         self._caches: OrderedDict = OrderedDict()
         self._grab_count = 0
-        self.device = HeadDevice(state or HeadState(), self._grab_for_device)
+        self.device = HeadDevice(state or HeadState(), _grab_function(self))
         self.truth = GroundTruth(self)
 
     # the one place images are made
@@ -400,7 +401,7 @@ class VirtualHead:
         bytes, and a window equals the crop of the full frame.
         """
         r0, c0, h, w = check_window(window)
-        headmod._check_side(side)
+        check_side(side)
         sigma = self._noise_sigma if noise_sigma is None else float(noise_sigma)
         blurred = self._blurred(state, side, (r0, c0, h, w))
         if sigma > 0:
@@ -453,8 +454,20 @@ class VirtualHead:
         return self.render(state, side, window, noise_seed=noise_seed)
 
 
+def _grab_function(world: VirtualHead):
+    """The device's way to grab: a plain function, so that no attribute of the device
+    is a bound method of the world (``device._grab.__self__`` would be the VirtualHead)."""
+    grab_for_device = world._grab_for_device
+
+    def grab(state: HeadState, side: str, window) -> np.ndarray:
+        return grab_for_device(state, side, window)
+
+    return grab
+
+
 class HeadDevice:
-    """The observer's handle on the head: motors in, 8-bit images out.
+    """The world's implementation of :class:`vsrlib.observer.device.HeadDevice`:
+    motors in, 8-bit images out.
 
     It reports the motor positions it was commanded to (:attr:`state`) and grabs
     images; it has no way to reach the scene, the true depth, the object ids or the
@@ -477,9 +490,9 @@ class HeadDevice:
         return self._state
 
     def move(self, **commands) -> HeadState:
-        """Command motors (see :func:`vsrlib.head.command`); returns the new state.
+        """Command motors (see :func:`vsrlib.common.head.command`); returns the new state.
 
-        A command past a travel limit raises :class:`vsrlib.head.MotorLimitError`
+        A command past a travel limit raises :class:`vsrlib.common.head.MotorLimitError`
         and nothing moves.
         """
         self._state = headmod.command(self._state, **commands)
@@ -503,7 +516,7 @@ class HeadDevice:
             Read out only this part of the sensor (default: the full 512 x 512).
         """
         window = check_window(window)
-        headmod._check_side(side)
+        check_side(side)
         img = self._grab_fn(self._state, side, window)
         self.frames_grabbed += 1
         self.pixels_grabbed += img.size
@@ -573,7 +586,7 @@ class GroundTruth:
         return int(steps[np.argmin(np.abs(np.where(np.isfinite(u), u, 1e9) - distance_m))])
 
     def raycast(self, origin_home, directions_home):
-        """Scene ray cast in the home frame (see :meth:`vsrlib.scene.Scene.raycast`)."""
+        """Scene ray cast in the home frame (see :meth:`vsrlib.world.scene.Scene.raycast`)."""
         return self.scene.raycast(origin_home, directions_home)
 
     def sharp_image(self, side: str, state: HeadState | None = None, window=None) -> np.ndarray:

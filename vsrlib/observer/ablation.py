@@ -5,14 +5,14 @@ of its components", and Section 3 says why: focus gives depth whose accuracy fal
 distance and depth of field; vergence gives the depth of one point, the fixation point;
 stereo is accurate "only if an accurate coarse estimate is available initially" (a
 constant-depth estimate does not suffice over a large depth range, Figure 11). This
-module builds, on the observer's side only (a :class:`~vsrlib.render.HeadDevice` and the
-focus calibration, nothing else), one composite :class:`~vsrlib.surface_map.SurfaceMap`
+module builds, on the observer's side only (a :class:`~vsrlib.world.render.HeadDevice` and the
+focus calibration, nothing else), one composite :class:`~vsrlib.observer.map.surface_map.SurfaceMap`
 per method; :mod:`vsrlib.evaluate.ablation` scores them against the scene.
 
 Design: the integrated run fixes the scan
 ----------------------------------------
 A fair comparison looks at the same parts of the scene with every method. The
-integrated system (:func:`vsrlib.reconstruct.reconstruct`) chooses where to look from
+integrated system (:func:`vsrlib.observer.loop.reconstruct`) chooses where to look from
 its own map; a single cue alone could not (focus alone gives no fixation, vergence alone
 no map to select targets from, and stereo alone has nothing but its own output). So the
 integrated run is made first and its *scan* is recorded (:class:`Scan`): for each
@@ -24,7 +24,7 @@ are its own -- and builds its own map from one cue only:
 
 ``focus_only``
     At each stereo head state, one focus depth grid of the left image
-    (:func:`vsrlib.focus.focus_grid`, the paper's 10 x 10, Section 6.3). Each cell's
+    (:func:`vsrlib.observer.cues.focus.focus_grid`, the paper's 10 x 10, Section 6.3). Each cell's
     depth is given to every pixel of the cell (:func:`focus_grid_points`), not only to
     its centre ray. The focus criterion is computed over the whole cell window, so the
     estimate is a statement about the cell (the depth of the texture that dominates it),
@@ -38,14 +38,14 @@ are its own -- and builds its own map from one cue only:
     baseline near depth edges, noisier inside surfaces.
 ``vergence_only``
     At each fixated state (105 mm, symmetric vergence), the vergence registration of
-    Section 2.2.2 (:func:`vsrlib.fixation.register_vergence`: NCC of the centre windows
+    Section 2.2.2 (:func:`vsrlib.observer.fixate.fixation.register_vergence`: NCC of the centre windows
     over vergence steps) and the point of vergence of the sub-step vergence
-    (:func:`vsrlib.fixation.vergence_point`): one point per fixation. Its coverage is
+    (:func:`vsrlib.observer.fixate.fixation.vergence_point`): one point per fixation. Its coverage is
     tiny by nature (a point per fixation), and that is the finding.
 ``stereo_frontal``
     At each stereo head state, the same seeded stereo module and the same merge filter
-    as the integrated system (:func:`vsrlib.stereo.estimate_local_surface` in the
-    ``'frontal'`` mode, :func:`vsrlib.reconstruct.patch_from_local_surface`), seeded with
+    as the integrated system (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface` in the
+    ``'frontal'`` mode, :func:`vsrlib.observer.loop.patch_from_local_surface`), seeded with
     the frontal plane at 2.9 m of Figure 11 over the whole image; the lenses are focused
     at 2.9 m (nothing else is known).
 ``stereo_uniform``
@@ -57,7 +57,7 @@ are its own -- and builds its own map from one cue only:
     on parallel axes a uniform disparity *is* a frontal plane; the two seedings differ
     only in the depth chosen (2.9 m fixed, against the depth the head measured first).
 ``integrated``
-    The map of :func:`vsrlib.reconstruct.reconstruct` itself (paper mode: the largest
+    The map of :func:`vsrlib.observer.loop.reconstruct` itself (paper mode: the largest
     same-depth rectangle round the fixation cell); its frames and seconds are the whole
     run's, target selection and fixation included.
 ``integrated_full_grid``
@@ -86,15 +86,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import fixation as fixmod
-from . import focus as focusmod
-from .calibration import LensCalibration
-from .head import BASELINE_M, HeadState, camera2home
-from .optics import focal_length_px, pixel_directions
-from .reconstruct import (MERGE_FILTER_DEFAULTS, Reconstruction, merge_filter_options, patch_from_local_surface,
+from vsrlib.observer.fixate import fixation as fixmod
+from vsrlib.observer.cues import focus as focusmod
+from vsrlib.observer.cues.calibration import LensCalibration
+from vsrlib.common.head import BASELINE_M, HeadState, camera2home
+from vsrlib.common.optics import focal_length_px, pixel_directions
+from vsrlib.observer.loop import (MERGE_FILTER_DEFAULTS, Reconstruction, merge_filter_options, patch_from_local_surface,
                           reconstruct)
-from .stereo import estimate_local_surface
-from .surface_map import SurfaceMap, SurfacePatch, patch_from_camera_points
+from vsrlib.observer.estimate.stereo import estimate_local_surface
+from vsrlib.observer.map.surface_map import SurfaceMap, SurfacePatch, patch_from_camera_points
 
 __all__ = [
     "METHODS", "SINGLE_CUE_METHODS", "DEFAULT_METHODS", "METHOD_CUES", "METHOD_DESCRIPTIONS", "ScanStep", "Scan",
@@ -133,7 +133,7 @@ METHOD_DESCRIPTIONS = {
 # ----------------------------------------------------------------------------- checks
 def _check_calibration(calibration) -> LensCalibration:
     if not isinstance(calibration, LensCalibration):
-        raise TypeError(f"calibration must be a vsrlib.calibration.LensCalibration, got {type(calibration).__name__}")
+        raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, got {type(calibration).__name__}")
     return calibration
 
 
@@ -229,7 +229,7 @@ class Scan:
 
     @classmethod
     def from_reconstruction(cls, reconstruction: Reconstruction) -> "Scan":
-        """The scan of a :class:`~vsrlib.reconstruct.Reconstruction`: every row with a stereo pair.
+        """The scan of a :class:`~vsrlib.observer.loop.Reconstruction`: every row with a stereo pair.
 
         Raises
         ------
@@ -237,7 +237,7 @@ class Scan:
             The run has no successful fixation (nothing to revisit).
         """
         if not isinstance(reconstruction, Reconstruction):
-            raise TypeError(f"reconstruction must be a vsrlib.reconstruct.Reconstruction, "
+            raise TypeError(f"reconstruction must be a vsrlib.observer.loop.Reconstruction, "
                             f"got {type(reconstruction).__name__}")
         steps = []
         for k, (record, surface) in enumerate(zip(reconstruction.records, reconstruction.surfaces)):
@@ -280,7 +280,7 @@ class Scan:
 
 def _check_scan(scan) -> Scan:
     if not isinstance(scan, Scan):
-        raise TypeError(f"scan must be a vsrlib.ablation.Scan (see Scan.from_reconstruction), got {type(scan).__name__}")
+        raise TypeError(f"scan must be a vsrlib.observer.ablation.Scan (see Scan.from_reconstruction), got {type(scan).__name__}")
     if not len(scan):
         raise ValueError("scan has no step to revisit")
     return scan
@@ -341,7 +341,7 @@ def focus_grid_points(grid, zoom_m: float, *, image_shape=(512, 512)) -> tuple[n
     Parameters
     ----------
     grid : FocusGrid
-        From :func:`vsrlib.focus.focus_grid`.
+        From :func:`vsrlib.observer.cues.focus.focus_grid`.
     zoom_m : float, m
         Focal length the grid was measured at.
     image_shape : (int, int)
@@ -359,7 +359,7 @@ def focus_grid_points(grid, zoom_m: float, *, image_shape=(512, 512)) -> tuple[n
        5 step 3 (the coarse grid of depth estimates).
     """
     if not isinstance(grid, focusmod.FocusGrid):
-        raise TypeError(f"grid must be a vsrlib.focus.FocusGrid, got {type(grid).__name__}")
+        raise TypeError(f"grid must be a vsrlib.observer.cues.focus.FocusGrid, got {type(grid).__name__}")
     zoom_m = _positive("zoom_m", zoom_m)
     H, W = (int(v) for v in image_shape)
     depth = np.full((H, W), np.nan)
@@ -388,7 +388,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
 
     At each step's stereo head state (vergence zero, 17.5 mm) the left lens sweeps its
     focus and every cell of an n x m grid finds its in-focus distance
-    (:func:`vsrlib.focus.focus_grid`); :func:`focus_grid_points` gives each cell's depth
+    (:func:`vsrlib.observer.cues.focus.focus_grid`); :func:`focus_grid_points` gives each cell's depth
     to its pixels, and the points are merged into a map as cue 'focus'. No stereo, no
     vergence.
 
@@ -405,7 +405,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
         Aperture for the sweeps; default the head state's (that of the integrated
         run's grids).
     surface_map : SurfaceMap, optional
-        A map whose grid to copy (empty); default :class:`~vsrlib.surface_map.SurfaceMap`.
+        A map whose grid to copy (empty); default :class:`~vsrlib.observer.map.surface_map.SurfaceMap`.
     method : str
         Name of the run ('focus_only' or 'focus_only_fine').
 
@@ -453,9 +453,9 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
     """Depth from vergence alone over a scan: the point of vergence of each fixation.
 
     At each step's fixated state (full zoom, symmetric vergence) the vergence is
-    registered by NCC of the centre windows (:func:`vsrlib.fixation.register_vergence`)
+    registered by NCC of the centre windows (:func:`vsrlib.observer.fixate.fixation.register_vergence`)
     and the point of vergence at the sub-step vergence
-    (:func:`vsrlib.fixation.vergence_point`) is one map point, cue 'vergence'.
+    (:func:`vsrlib.observer.fixate.fixation.vergence_point`) is one map point, cue 'vergence'.
 
     Parameters
     ----------
@@ -463,7 +463,7 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
         A fresh device on the scene.
     scan : Scan
     half_range_steps, window_px : int
-        Options of :func:`vsrlib.fixation.register_vergence`.
+        Options of :func:`vsrlib.observer.fixate.fixation.register_vergence`.
     surface_map : SurfaceMap, optional
         A map whose grid to copy.
 
@@ -512,12 +512,12 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
     """Stereo alone over a scan: one constant seed over the whole image at each head state.
 
     At each step's stereo head state the same seeded stereo module as the integrated
-    system runs (:func:`vsrlib.stereo.estimate_local_surface`), seeded with a frontal
+    system runs (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface`), seeded with a frontal
     plane at ``frontal_depth_m`` (``seeding='frontal'``, Figure 11) or with one
     disparity ``uniform_disparity_px`` (``seeding='uniform'``) everywhere; no focus grid
     and no fixation point are given, so the lenses are focused at the seed depth. The
     output is filtered and merged as the integrated system's is
-    (:func:`vsrlib.reconstruct.patch_from_local_surface`).
+    (:func:`vsrlib.observer.loop.patch_from_local_surface`).
 
     Parameters
     ----------
@@ -536,8 +536,8 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
     half_width : int, px
         Search half-width about the seed (the integrated system's, 6 px).
     merge_filter : dict, optional
-        Options of the merge filter (:func:`vsrlib.reconstruct.reliable_stereo_points`);
-        default :data:`vsrlib.reconstruct.MERGE_FILTER_DEFAULTS`, the integrated system's.
+        Options of the merge filter (:func:`vsrlib.observer.loop.reliable_stereo_points`);
+        default :data:`vsrlib.observer.loop.MERGE_FILTER_DEFAULTS`, the integrated system's.
     surface_map : SurfaceMap, optional
         A map whose grid to copy.
 
@@ -594,7 +594,7 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
 
 def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, mode: str = "paper",
                    **options) -> tuple[MethodRun, Reconstruction]:
-    """The integrated system on a fresh device: :func:`vsrlib.reconstruct.reconstruct`.
+    """The integrated system on a fresh device: :func:`vsrlib.observer.loop.reconstruct`.
 
     Parameters
     ----------
@@ -603,7 +603,7 @@ def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, 
     fixations : int
     mode : {'paper', 'full_grid'}
     **options
-        Further options of :func:`~vsrlib.reconstruct.reconstruct` (``progress`` defaults
+        Further options of :func:`~vsrlib.observer.loop.reconstruct` (``progress`` defaults
         to False).
 
     Returns
@@ -685,7 +685,7 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
         The guess of 'stereo_uniform' (default: the disparity of the first fixation's
         depth, see :func:`scan_stereo_only`).
     reconstruct_options : dict, optional
-        Further options of :func:`vsrlib.reconstruct.reconstruct` for both integrated runs.
+        Further options of :func:`vsrlib.observer.loop.reconstruct` for both integrated runs.
     progress : bool
         Print one line per method (on stderr).
 

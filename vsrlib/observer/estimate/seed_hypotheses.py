@@ -1,6 +1,6 @@
 """Several initial disparity estimates per pixel, chosen by local matching cost.
 
-An extension of the full-grid seeding of :mod:`vsrlib.stereo` (the paper uses one
+An extension of the full-grid seeding of :mod:`vsrlib.observer.estimate.stereo` (the paper uses one
 estimate per grid cell, Section 6.3). A 10 x 10 focus grid at 17.5 mm gives one depth
 per cell, and a cell's single window misses the surface in two common cases:
 
@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from .matching import MatchResult, _census, match_seeded
+from vsrlib.observer.cues.matching import MatchResult, _census, match_seeded
 
 __all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "hypothesis_priors", "local_census_cost",
            "local_census_costs", "match_hypotheses"]
@@ -142,7 +142,7 @@ def local_census_cost(left, right, disparity, *, block_size=7, box=9, presmooth_
     """Census Hamming cost of a disparity map, averaged over a box, (H, W) float.
 
     ``inf`` where the disparity is NaN or its right pixel ``(r, c - d)`` lies off the
-    image. The same census as :func:`vsrlib.matching.match_seeded` (``block_size``,
+    image. The same census as :func:`vsrlib.observer.cues.matching.match_seeded` (``block_size``,
     ``presmooth_sigma``), at the rounded disparity.
     """
     return local_census_costs(left, right, (disparity,), block_size=block_size, box=box,
@@ -195,11 +195,11 @@ def match_hypotheses(left, right, priors: dict, *, half_width=6, mask=None, back
     mask : (H, W) bool ndarray, optional
         Where matching is allowed at all (default everywhere).
     backend : str
-        :func:`vsrlib.matching.match_seeded` backend.
+        :func:`vsrlib.observer.cues.matching.match_seeded` backend.
     box : int, px
         Side of the box over which the census cost of a candidate is averaged.
     **matcher_options
-        Further options of :func:`vsrlib.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
 
     Returns
     -------

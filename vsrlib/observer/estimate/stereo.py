@@ -13,12 +13,12 @@ focus. The paper's rule, Section 6.3:
 :func:`paper_seeds` implements that rule; :func:`full_grid_seeds` is an extension in
 which every confident cell seeds its own window; :func:`frontal_seeds` is the
 frontal-plane estimate of Figure 11. :func:`prior_disparity` turns seeds into the
-per-pixel initial disparity and mask that :func:`vsrlib.matching.match_seeded`
+per-pixel initial disparity and mask that :func:`vsrlib.observer.cues.matching.match_seeded`
 takes; those work on small grids of numbers and grab no images.
 
 :func:`estimate_local_surface` is the whole of step 3 on the head: vergence to
 zero and the lenses to 17.5 mm (Section 6.2), the focus grids of both images
-(:func:`vsrlib.focus.focus_grid`), the seeds, one parallel pair focused at the
+(:func:`vsrlib.observer.cues.focus.focus_grid`), the seeds, one parallel pair focused at the
 fixation depth, and :func:`match_pair` (prior, seeded matcher, points in the left
 camera and home frames). :func:`reseed` matches the same pair again with other
 seeds, grabbing nothing (the frontal plane of Figure 11 on the pair of Figure 8).
@@ -35,12 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import focus
-from .head import BASELINE_M, FOCUS_STEPS, camera2home
-from .matching import BACKENDS, disparity_to_points, match_seeded
-from .optics import PRINCIPAL_POINT, focal_length_px
-from .seed_hypotheses import DEFAULT_HYPOTHESES, _check_hypotheses, hypothesis_priors, match_hypotheses
-from .transforms import invert_transform, transform_points
+from vsrlib.observer.cues import focus
+from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
+from vsrlib.observer.cues.matching import BACKENDS, disparity_to_points, match_seeded
+from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
+from vsrlib.observer.estimate.seed_hypotheses import DEFAULT_HYPOTHESES, _check_hypotheses, hypothesis_priors, match_hypotheses
+from vsrlib.common.transforms import invert_transform, transform_points
 
 __all__ = [
     "SeedGrid", "grid_cell_of", "depth_classes", "largest_uniform_rectangle", "paper_seeds", "full_grid_seeds",
@@ -324,7 +324,7 @@ class LocalSurface:
 MODES = ("paper", "full_grid", "frontal", "uniform")
 
 REFINE_WINDOW_PX = 9
-"""Window (px) of the sub-pixel refinement (:func:`vsrlib.matching.refine_disparity`) that
+"""Window (px) of the sub-pixel refinement (:func:`vsrlib.observer.cues.matching.refine_disparity`) that
 step 3 applies to the matcher's output. On the lab scene (a full-grid view at 17.5 mm, the
 cell hypothesis alone) it takes the mean relative depth error of the merged pixels from
 0.11 % to 0.04 % with the OpenCV backend: a parabola through whole-pixel costs is biased
@@ -370,15 +370,15 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         Pose of the left camera.
     half_width : int, px
     backend : {"numpy", "opencv"}
-        See :func:`vsrlib.matching.match_seeded`.
+        See :func:`vsrlib.observer.cues.matching.match_seeded`.
     matcher_options : dict, optional
-        Further keyword options of :func:`vsrlib.matching.match_seeded`; its
+        Further keyword options of :func:`vsrlib.observer.cues.matching.match_seeded`; its
         ``refine_window`` defaults to :data:`REFINE_WINDOW_PX` here.
     hypotheses : sequence of str
-        Initial estimates tried per pixel (:data:`vsrlib.seed_hypotheses.HYPOTHESES`);
+        Initial estimates tried per pixel (:data:`vsrlib.observer.estimate.seed_hypotheses.HYPOTHESES`);
         the default ``("cell",)`` is the paper's: each cell's own seed. With more, the
         matcher runs once per hypothesis and each pixel keeps the candidate of lowest
-        local census cost (:func:`vsrlib.seed_hypotheses.match_hypotheses`).
+        local census cost (:func:`vsrlib.observer.estimate.seed_hypotheses.match_hypotheses`).
 
     Returns
     -------
@@ -390,7 +390,7 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     Raises
     ------
     ValueError
-        From :func:`vsrlib.matching.match_seeded`: mismatched images, an empty
+        From :func:`vsrlib.observer.cues.matching.match_seeded`: mismatched images, an empty
         mask, seeds whose disparities lie outside the image.
 
     References
@@ -442,7 +442,7 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     backend : {"opencv", "numpy"}, optional
         Default: the backend that matched ``local_surface``.
     matcher_options : dict, optional
-        Further options of :func:`vsrlib.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
     hypotheses : sequence of str, optional
         Initial estimates per pixel (see :func:`match_pair`); default as in
         :func:`estimate_local_surface` for the seeds' mode.
@@ -478,7 +478,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                            right_grid: bool | None = None) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
-    The head must be fixated (see :func:`vsrlib.fixation.fixate`). The vergence is
+    The head must be fixated (see :func:`vsrlib.observer.fixate.fixation.fixate`). The vergence is
     reset to zero (the paper's stereo module needed parallel axes, Section 6.2),
     the lenses are at their shortest focal length, a focus depth grid is derived
     for both images, seeds are made from it by ``mode`` and the seeded matcher
@@ -513,15 +513,15 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     zoom_m : float, m
         Focal length for stereo (the shortest, 17.5 mm, as in Section 6.3).
     backend : {"opencv", "numpy"}
-        Matcher implementation (:func:`vsrlib.matching.match_seeded`): StereoSGBM per
+        Matcher implementation (:func:`vsrlib.observer.cues.matching.match_seeded`): StereoSGBM per
         constant-prior rectangle (the default, about ten times faster) or the numpy
         census-SGM reference; both have the evidence test that makes a wrong prior give
         no disparity rather than a wrong one (Figure 11).
     matcher_options : dict, optional
-        Further options of :func:`vsrlib.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
     hypotheses : sequence of str, optional
         Initial estimates tried per pixel (see :func:`match_pair`). Default:
-        :data:`vsrlib.seed_hypotheses.DEFAULT_HYPOTHESES` in the "full_grid" mode (an extension:
+        :data:`vsrlib.observer.estimate.seed_hypotheses.DEFAULT_HYPOTHESES` in the "full_grid" mode (an extension:
         mixed cells at depth edges and steeply slanted surfaces get a window that holds
         the surface), the cell's own seed in the others (the paper's rule).
     right_grid : bool, optional

@@ -1,15 +1,15 @@
 """Camera optics: sensor, pinhole projection at a zoom setting, thin-lens law and blur.
 
-Everything here is the *datasheet* view of the cameras (DESIGN.md, "The virtual
+Everything here is the *datasheet* view of the cameras (docs/architecture.md, "The virtual
 head"), which the observer may use. The focus motor's true offset and gain differ
-from :data:`NOMINAL_FOCUS_MOTOR`; they live on the world side (:mod:`vsrlib.render`)
+from :data:`NOMINAL_FOCUS_MOTOR`; they live on the world side (:mod:`vsrlib.world.render`)
 and the observer learns them only by calibration (Section 6.1).
 
 Pinhole model: pixel ``(row, col)`` has its centre at image coordinates
 ``(x, y) = (col, row)``; the principal point is the sensor centre
 ``(cx, cy) = (255.5, 255.5)``. The image scale is set by the zoom (focal length)
 alone: we model an internally focusing lens with no focus breathing, so that the
-pinhole image depends on pose and zoom but not on focus or aperture (DESIGN.md).
+pinhole image depends on pose and zoom but not on focus or aperture (docs/architecture.md).
 
 References
 ----------
@@ -130,7 +130,7 @@ class FocusMotor:
     The lens-to-sensor distance at focal length f is
     ``s = f + (f / f_ref)**2 * (offset_m + gain_m_per_step * step)``:
     at a fixed zoom each step moves the lens-to-sensor distance by a fixed amount
-    (DESIGN.md); the ``(f / f_ref)**2`` factor makes the step scale parfocal-like, so
+    (docs/architecture.md); the ``(f / f_ref)**2`` factor makes the step scale parfocal-like, so
     one step means about the same change of in-focus distance at every zoom, as on a
     zoom lens whose focus ring is calibrated in distance. ``offset_m`` and
     ``gain_m_per_step`` are given at ``f_ref`` = 105 mm.

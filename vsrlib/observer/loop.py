@@ -13,19 +13,19 @@ and the run of Section 6.3 in that order:
   left camera ranges its centre point by focus, the head aims at it, the right
   camera's focus disagrees with the vergence (the barrel blocks its view: an
   occlusion *found by focus*), and the nearer point is fixated
-  (:func:`vsrlib.fixation.fixate` with ``'left_centre'``). The lenses return to
+  (:func:`vsrlib.observer.fixate.fixation.fixate` with ``'left_centre'``). The lenses return to
   17.5 mm, the vergence is reset to zero and the seeded stereo of
-  :func:`vsrlib.stereo.estimate_local_surface` gives the first patch, which is merged
-  into the composite map (:class:`vsrlib.surface_map.SurfaceMap`).
+  :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` gives the first patch, which is merged
+  into the composite map (:class:`vsrlib.observer.map.surface_map.SurfaceMap`).
 * **Every later fixation** starts from the map. The occlusion regions of Figure 3 are
   predicted by projecting the map onto both image planes of the last stereo pair
-  (:func:`vsrlib.surface_map.predict_occlusion`), and the target is the minimum of
+  (:func:`vsrlib.observer.map.surface_map.predict_occlusion`), and the target is the minimum of
   f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) on the map's border, stepped about
-  1 deg past it with an extrapolated range (:func:`vsrlib.targets.select_target`).
+  1 deg past it with an extrapolated range (:func:`vsrlib.observer.select.targets.select_target`).
   The head aims at the target at 105 mm and the *left* camera ranges its centre by
   focus; before the right camera is focused the point found is compared with the
   map (:func:`map_occlusion_check`, built on
-  :func:`vsrlib.surface_map.line_of_sight_blocked`): if the map hides it from the
+  :func:`vsrlib.observer.map.surface_map.line_of_sight_blocked`): if the map hides it from the
   right camera (or hides its horizontal neighbourhood, half a focus-grid cell either
   side, from either camera), an occlusion *found by the map* is recorded, and the system
   "rotates again" -- the target is chosen again with that direction excluded and a
@@ -68,7 +68,7 @@ scene:
   much as possible of the currently unknown part of the visual field"): candidates are
   ranked by f + k4 (1 - U), U the unmapped share of the in-field directions in the
   view at 17.5 mm about the new viewing direction
-  (:func:`vsrlib.targets.unmapped_view_fraction`; in the full-grid mode U counts the
+  (:func:`vsrlib.observer.select.targets.unmapped_view_fraction`; in the full-grid mode U counts the
   unknown, not hidden and not searched, directions as a share of the whole view,
   :data:`DEFAULT_UNMAPPED_PER`). The paper's three terms are logged
   unchanged (``f``, ``term_range``, ``term_current``, ``term_first``), beside
@@ -107,14 +107,14 @@ import numpy as np
 import pandas as pd
 from scipy import ndimage
 
-from . import fixation as fixmod
-from .calibration import LensCalibration
-from .head import MotorLimitError, camera2home
-from .stereo import LocalSurface, estimate_local_surface
-from .seed_hypotheses import local_census_costs
-from .surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
+from vsrlib.observer.fixate import fixation as fixmod
+from vsrlib.observer.cues.calibration import LensCalibration
+from vsrlib.common.head import MotorLimitError, camera2home
+from vsrlib.observer.estimate.stereo import LocalSurface, estimate_local_surface
+from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
+from vsrlib.observer.map.surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
                           line_of_sight_blocked, patch_from_camera_points, predict_occlusion)
-from .targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
+from vsrlib.observer.select.targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
                       WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, select_target)
 
 __all__ = [
@@ -126,7 +126,7 @@ __all__ = [
 ]
 
 MODES = ("paper", "full_grid")
-"""Seeding modes of the local surface estimation (see :func:`vsrlib.stereo.estimate_local_surface`)."""
+"""Seeding modes of the local surface estimation (see :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`)."""
 
 DEFAULT_STEPS_RAD = {"paper": DEFAULT_STEP_RAD, "full_grid": WIDE_VIEW_HALF_WIDTH_RAD}
 """Default step past the border by mode (rad): the paper's 1 deg (Section 6.3) for its
@@ -135,7 +135,7 @@ mode, whose patches span most of the view, so that the new view is centred on th
 border and half of it is new."""
 
 DEFAULT_UNMAPPED_PER = {"paper": "field", "full_grid": "view"}
-"""Criterion 8's normalisation by mode (see :func:`vsrlib.targets.unmapped_view_fraction`).
+"""Criterion 8's normalisation by mode (see :func:`vsrlib.observer.select.targets.unmapped_view_fraction`).
 The full-grid mode's wide patches cover most of a view, so it counts how much of the
 unknown field a view would uncover ('view'): a view hanging half below the field counts
 for half, and the views tile the field's height. The paper mode keeps 'field' (its
@@ -143,7 +143,7 @@ narrow patches grow from the border whatever the view holds)."""
 
 DEFAULT_K4 = 2.0
 """Default weight (dimensionless) of the criterion-8 term k4 (1 - U) added to f for
-ranking (:func:`vsrlib.targets.select_target`): a view with 10 % more unknown in-field
+ranking (:func:`vsrlib.observer.select.targets.select_target`): a view with 10 % more unknown in-field
 directions is worth 0.2 m of range (or 11 deg of angle from the first fixation point),
 so the range term still orders near surfaces first among views of similar promise."""
 DEFAULT_MIN_NEW_CELLS = 1000
@@ -339,7 +339,7 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
     Parameters
     ----------
     local_surface : LocalSurface
-        From :func:`vsrlib.stereo.estimate_local_surface`.
+        From :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`.
     edge_margin_px : int, px
         0 keeps every valid pixel.
     disparity_jump_px : float, px
@@ -366,7 +366,7 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
        the local surface estimate supports).
     """
     if not isinstance(local_surface, LocalSurface):
-        raise TypeError(f"local_surface must be a vsrlib.stereo.LocalSurface, got {type(local_surface).__name__}")
+        raise TypeError(f"local_surface must be a vsrlib.observer.estimate.stereo.LocalSurface, got {type(local_surface).__name__}")
     options = merge_filter_options(edge_margin_px=edge_margin_px, disparity_jump_px=disparity_jump_px,
                                    max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
                                    max_local_cost_ratio=max_local_cost_ratio)
@@ -416,7 +416,7 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
 
 
 def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, **filter_options):
-    """A home-frame :class:`~vsrlib.surface_map.SurfacePatch` from a local surface.
+    """A home-frame :class:`~vsrlib.observer.map.surface_map.SurfacePatch` from a local surface.
 
     The reliable pixels (:func:`reliable_stereo_points`) of the left-camera point
     image are moved to the home frame by the pose the pair was grabbed at (rigid
@@ -480,8 +480,8 @@ def searched_without_estimate(local_surface: LocalSurface, keep: np.ndarray, sur
     -------
     searched : (n_el, n_az) bool ndarray
     """
-    from .optics import focal_length_px, pixel_directions
-    from .transforms import transform_points
+    from vsrlib.common.optics import focal_length_px, pixel_directions
+    from vsrlib.common.transforms import transform_points
 
     prior = np.asarray(local_surface.prior, float)[::subsample, ::subsample]
     keep = np.asarray(keep, bool)[::subsample, ::subsample]
@@ -560,7 +560,7 @@ def _nearest_occluder(cloud: np.ndarray, viewpoint: np.ndarray, point: np.ndarra
 def _region_samples(left_cam2home: np.ndarray, range_m: float, clearance: float, samples: int) -> np.ndarray:
     """Points at ``range_m`` from the left optic point, on rays turned about the camera's
     vertical axis by -clearance..clearance (the horizontal neighbourhood of the centre)."""
-    from .transforms import rotation_y
+    from vsrlib.common.transforms import rotation_y
 
     angles = np.linspace(-clearance, clearance, samples) if samples > 1 and clearance > 0 else np.zeros(1)
     o, R = left_cam2home[:3, 3], left_cam2home[:3, :3]
@@ -575,12 +575,12 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     """Aim at a target, range the left image centre by focus, and ask the map (Section 6.3).
 
     The head is aimed at the target with symmetric vergence
-    (:func:`vsrlib.fixation.aim_at`), both lenses zoomed to ``zoom_m`` at
+    (:func:`vsrlib.observer.fixate.fixation.aim_at`), both lenses zoomed to ``zoom_m`` at
     ``f_number``; the left camera finds the range along its optical axis by focus
-    (:func:`vsrlib.fixation.initial_target_from_left_centre`). The point found is
+    (:func:`vsrlib.observer.fixate.fixation.initial_target_from_left_centre`). The point found is
     compared with the composite map before the right camera is focused: if the map
     holds surface on the right camera's line of sight to it, nearer than the point
-    (:func:`vsrlib.surface_map.line_of_sight_blocked`), the right camera cannot see
+    (:func:`vsrlib.observer.map.surface_map.line_of_sight_blocked`), the right camera cannot see
     it. The same test is made for ``samples`` points at the same range on rays turned
     horizontally by up to ``clearance`` either side of the left optical axis (for both
     cameras): the local surface is estimated about the fixation point (a focus-grid
@@ -601,7 +601,7 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     zoom_m, f_number : float
         Lens settings of the check (the fixation's, 105 mm f/2.8 by default).
     focus_options : dict, optional
-        Passed to :func:`vsrlib.focus.search_focus`.
+        Passed to :func:`vsrlib.observer.cues.focus.search_focus`.
 
     Returns
     -------
@@ -683,9 +683,9 @@ class Reconstruction:
         terms of f (``term_range`` = k1 R(P), ``term_current`` = k2 A(P, Pi),
         ``term_first`` = k3 A(P, P0)); the fixation point and head state; the focus
         and vergence ranges of the settled attempt; occlusions detected by focus
-        (inside :func:`vsrlib.fixation.fixate`) and by the map (before the right
+        (inside :func:`vsrlib.observer.fixate.fixation.fixate`) and by the map (before the right
         camera was focused), ``occlusion_detected_by`` summarising how; the
-        candidates :func:`vsrlib.targets.select_target` dropped as occluded
+        candidates :func:`vsrlib.observer.select.targets.select_target` dropped as occluded
         (Figure 3) or hidden (line of sight); the stereo patch's size (pixels matched,
         points kept) and merge counts; frames and seconds.
     occlusions : pandas.DataFrame
@@ -779,7 +779,7 @@ class Reconstruction:
         dict
             Name -> path of every file written.
         """
-        from .results import atomic_write_text
+        from vsrlib.common.files import atomic_write_text
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -896,7 +896,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         cell, or every confident focus-grid cell (an extension).
     field : (az_min, az_max, el_min, el_max), rad
         Field of interest: targets are chosen inside it and the loop ends when it is
-        mapped (default :data:`vsrlib.surface_map.FIELD_OF_INTEREST_RAD`,
+        mapped (default :data:`vsrlib.observer.map.surface_map.FIELD_OF_INTEREST_RAD`,
         -30..30 deg by -10..10 deg).
     k1 : float, 1/m
         Weight of the range R(P) of a border point in f (Section 4.1.2).
@@ -912,7 +912,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         focus) or a point.
     surface_map : SurfaceMap, optional
         A map to extend (it is copied); default an empty
-        :class:`~vsrlib.surface_map.SurfaceMap` (azimuth +-45 deg, elevation +-25 deg,
+        :class:`~vsrlib.observer.map.surface_map.SurfaceMap` (azimuth +-45 deg, elevation +-25 deg,
         0.1 deg cells).
     max_map_retries : int
         How many times a target the map shows hidden from the right camera is
@@ -947,14 +947,14 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         Filtering of the stereo output before merging, see
         :func:`reliable_stereo_points`.
     fixation_options : dict, optional
-        Passed to :func:`vsrlib.fixation.fixate` (e.g. ``focus_options``).
+        Passed to :func:`vsrlib.observer.fixate.fixation.fixate` (e.g. ``focus_options``).
     stereo_options : dict, optional
-        Passed to :func:`vsrlib.stereo.estimate_local_surface` (e.g. ``half_width``);
+        Passed to :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (e.g. ``half_width``);
         ``right_grid`` defaults to False here: no step of the loop reads the right
         image's focus grid, and it costs 11 full frames per fixation.
     unmapped_per : {'field', 'view'}, optional
         Normalisation of criterion 8's unmapped share U (see
-        :func:`vsrlib.targets.unmapped_view_fraction`); default :data:`DEFAULT_UNMAPPED_PER`
+        :func:`vsrlib.observer.select.targets.unmapped_view_fraction`); default :data:`DEFAULT_UNMAPPED_PER`
         for the mode ('field').
     progress : bool
         Show a tqdm progress bar (on stderr).
@@ -1017,7 +1017,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     # 6.3, but its rules use the left one), and it costs a sweep of full frames per fixation
     stereo_options = {"right_grid": False, **stereo_options}
     if not isinstance(calibration, LensCalibration):
-        raise TypeError(f"calibration must be a vsrlib.calibration.LensCalibration, got {type(calibration).__name__}")
+        raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, got {type(calibration).__name__}")
     if isinstance(start, str):
         if start != "left_centre":
             raise ValueError(f"start must be 'left_centre' or a 3-D point (m), got {start!r}")

@@ -1,7 +1,7 @@
 """The ``reconstruct`` command: the six-fixation run of Section 6.3 from the command line.
 
 ``python -m vsrlib reconstruct --scene scenes/lab.toml --fixations 6 --out DIR`` builds
-the virtual head on the scene, runs :func:`vsrlib.reconstruct.reconstruct` and writes
+the virtual head on the scene, runs :func:`vsrlib.observer.loop.reconstruct` and writes
 into ``DIR``:
 
 * ``surface_map.npz`` and ``surface_map.ply`` (the final composite map), and
@@ -53,8 +53,8 @@ FIGURE_NAMES = ("figure3_occlusion_prediction", "figure9_map_after_2", "figure10
 # ---------------------------------------------------------------------- evaluation
 def _field_objects(surface_map, scene, field):
     """Object id (-1: none) of the true surface along each field cell's centre direction."""
-    from .evaluate import true_ranges
-    from .surface_map import check_field, directions_from_angles
+    from vsrlib.evaluate import true_ranges
+    from vsrlib.observer.map.surface_map import check_field, directions_from_angles
 
     az0, az1, el0, el1 = check_field(field)
     cols = np.flatnonzero((surface_map.azimuths >= az0) & (surface_map.azimuths <= az1))
@@ -87,8 +87,8 @@ def evaluate_reconstruction(world, reconstruction, *, field=None) -> pd.DataFram
         ``mean_abs_rel_error``, ``median_abs_rel_error``, ``gross_error_fraction``
         (over 5 %, over the whole map) and ``map_cells``.
     """
-    from . import evaluate
-    from .targets import angle_between
+    from vsrlib import evaluate
+    from vsrlib.observer.select.targets import angle_between
 
     field = tuple(field if field is not None else reconstruction.parameters["field_rad"])
     truth = world.truth
@@ -133,8 +133,8 @@ def reconstruction_metrics(world, reconstruction, *, table: pd.DataFrame | None 
     really hidden from the blocked camera); ``frames``; ``stop_reason``; and
     ``full_grid_coverage_by_fixation`` when the run's mode is 'full_grid'.
     """
-    from . import evaluate
-    from .fixation import optic_point
+    from vsrlib import evaluate
+    from vsrlib.observer.fixate.fixation import optic_point
 
     field = tuple(field if field is not None else reconstruction.parameters["field_rad"])
     if table is None:
@@ -209,8 +209,8 @@ def save_reconstruction_figures(reconstruction, out_dir, *, tables: dict | None 
     """
     import matplotlib.pyplot as plt
 
-    from .figures import mapping as figs
-    from .results import save_figure
+    from vsrlib.figures import mapping as figs
+    from vsrlib.common.files import save_figure
 
     out = Path(out_dir)
     written = []
@@ -235,7 +235,7 @@ def save_reconstruction_figures(reconstruction, out_dir, *, tables: dict | None 
         save(figs.plot_coverage(tables), "coverage_by_fixation")
     drawer = None
     if scene is not None:
-        from .figures.fixation import draw_scene_top
+        from vsrlib.figures.fixation import draw_scene_top
 
         def drawer(ax):
             draw_scene_top(ax, scene)
@@ -257,7 +257,7 @@ def write_reconstruction(world, reconstruction, out_dir, *, extra_metrics: dict 
     ``metrics.json`` (:func:`reconstruction_metrics` plus ``extra_metrics``) and the
     figures. Returns the metrics.
     """
-    from .results import atomic_write_bytes, write_metrics
+    from vsrlib.common.files import atomic_write_bytes, write_metrics
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -318,8 +318,8 @@ _EPILOG = "Exit status: 0 on success, 2 for bad options (nothing is written), 1 
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from .reconstruct import DEFAULT_K4, MODES
-    from .targets import DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD
+    from vsrlib.observer.loop import DEFAULT_K4, MODES
+    from vsrlib.observer.select.targets import DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD
 
     p.add_argument("--scene", type=Path, default=Path("scenes/lab.toml"),
                    help="scene file (TOML) to reconstruct (default: scenes/lab.toml)")
@@ -370,7 +370,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """A stand-alone parser for the command's options (``python -m vsrlib.cli_reconstruct``)."""
+    """A stand-alone parser for the command's options (``python -m vsrlib.study.cli_reconstruct``)."""
     return _add_arguments(argparse.ArgumentParser(prog="python -m vsrlib reconstruct", description=_DESCRIPTION,
                                                   epilog=_EPILOG))
 
@@ -382,8 +382,8 @@ def _fail(message: str) -> int:
 
 def run(args) -> int:
     """Run the ``reconstruct`` command from parsed arguments; returns the exit status."""
-    from .calibration import CalibrationError, LensCalibration
-    from .scene import SceneError, load_scene
+    from vsrlib.observer.cues.calibration import CalibrationError, LensCalibration
+    from vsrlib.world.scene import SceneError, load_scene
 
     # ---- every check before anything is written
     scene_path = Path(args.scene)
@@ -410,9 +410,9 @@ def run(args) -> int:
         calibration_source = str(cal_path)
 
     # ---- the run
-    from .evaluate.fixation import calibrate_for_fixation
-    from .reconstruct import reconstruct
-    from .render import VirtualHead
+    from vsrlib.evaluate.fixation import calibrate_for_fixation
+    from vsrlib.observer.loop import reconstruct
+    from vsrlib.world.render import VirtualHead
 
     if calibration is None:
         calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)

@@ -16,7 +16,7 @@ outward from the point of departure (criterion 7).
 After the minimum is found the system "selects a view orientation past the edge of
 the surface map, estimates depth for this scene area, and aims the cameras at that
 point": here a step of about 1 deg (Section 6.3) outward from the border point, with
-the range the map extrapolates there (:meth:`vsrlib.surface_map.SurfaceMap.predict_range`),
+the range the map extrapolates there (:meth:`vsrlib.observer.map.surface_map.SurfaceMap.predict_range`),
 so that the new patch overlaps the map.
 
 Criterion 8 of Section 4.1.2 ("choose the next fixation point so as to uncover as much as
@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import head as _head
-from .surface_map import (OcclusionPrediction, RangePrediction, SurfaceMap, _count_occluders, check_field,
+from vsrlib.common import head as _head
+from vsrlib.observer.map.surface_map import (OcclusionPrediction, RangePrediction, SurfaceMap, _count_occluders, check_field,
                           directions_from_angles)
 
 __all__ = ["DEFAULT_K1_PER_M", "DEFAULT_K2_PER_RAD", "DEFAULT_K3_PER_RAD", "DEFAULT_STEP_RAD",
@@ -336,13 +336,13 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
         direction grid) the new viewing direction lies; about 1 deg in the paper.
     field : (az_min, az_max, el_min, el_max), rad, optional
         Only targets inside this field of directions (e.g.
-        :data:`vsrlib.surface_map.FIELD_OF_INTEREST_RAD`).
+        :data:`vsrlib.observer.map.surface_map.FIELD_OF_INTEREST_RAD`).
     occlusion : OcclusionPrediction or (n_el, n_az) bool ndarray, optional
-        Occluded directions (Figure 3, :func:`vsrlib.surface_map.predict_occlusion`);
+        Occluded directions (Figure 3, :func:`vsrlib.observer.map.surface_map.predict_occlusion`);
         targets there are not chosen.
     check_line_of_sight : bool
         Also drop a target that the map itself hides from either camera at the head
-        state that would fixate it (:func:`vsrlib.surface_map.line_of_sight_blocked`).
+        state that would fixate it (:func:`vsrlib.observer.map.surface_map.line_of_sight_blocked`).
     exclude_home : (M, 3) float ndarray, m, optional
         Targets tried before (e.g. fixations that failed); candidates within
         ``exclude_radius`` of their directions are dropped.

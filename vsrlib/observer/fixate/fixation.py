@@ -29,7 +29,7 @@ This is Step 2 of the paper's algorithm (Section 5) and the run of Section 6.3:
    table and a JSON file.
 
 The observer uses only ``device.move``, ``device.grab``, ``device.state`` and its own
-focus calibration (:class:`vsrlib.calibration.LensCalibration`).
+focus calibration (:class:`vsrlib.observer.cues.calibration.LensCalibration`).
 
 Accuracy of vergence ranging, and what the motors allow
 -------------------------------------------------------
@@ -63,10 +63,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import head as headmod
-from .head import (BASELINE_M, FOCUS_STEPS, PAN_LIMIT_RAD, SIDES, TILT_LIMIT_RAD, VERGENCE_LIMIT_RAD,
+from vsrlib.common.validate import check_side
+from vsrlib.common import head as headmod
+from vsrlib.common.head import (BASELINE_M, FOCUS_STEPS, PAN_LIMIT_RAD, SIDES, TILT_LIMIT_RAD, VERGENCE_LIMIT_RAD,
                    VERGENCE_STEP_RAD, ZOOM_MAX_M, ZOOM_MIN_M, HeadState, MotorLimitError, camera2home)
-from .transforms import transform_points
+from vsrlib.common.transforms import transform_points
 
 __all__ = [
     "FIXATION_ZOOM_M", "FIXATION_F_NUMBER", "DEFAULT_AGREEMENT", "NCC_WINDOW_PX",
@@ -81,9 +82,9 @@ FIXATION_ZOOM_M = ZOOM_MAX_M
 """Focal length for fixation (m): the longest, for the narrowest depth of field (6.3)."""
 FIXATION_F_NUMBER = 2.8
 """Aperture for fixation. At 105 mm f/2.8 a point 1 cm off the plane of focus at 2.6 m
-blurs by 0.5 px and one 5 cm off by 2.3 px (DESIGN.md): a depth of field narrow enough for
+blurs by 0.5 px and one 5 cm off by 2.3 px (docs/architecture.md): a depth of field narrow enough for
 sub-centimetre focus ranging, while the criterion peak stays about 16 focus steps wide,
-wide enough for the fine levels of :func:`vsrlib.focus.search_focus` to sample it. At
+wide enough for the fine levels of :func:`vsrlib.observer.cues.focus.search_focus` to sample it. At
 f/1.4 the peak would be half as wide for no gain the agreement test needs."""
 DEFAULT_AGREEMENT = 0.02
 """Relative tolerance between focus and vergence ranges (see :func:`ranges_agree`)."""
@@ -104,7 +105,7 @@ def _point3(name: str, value) -> np.ndarray:
 
 def _check_state(state) -> HeadState:
     if not isinstance(state, HeadState):
-        raise TypeError(f"state must be a vsrlib.head.HeadState, got {type(state).__name__}")
+        raise TypeError(f"state must be a vsrlib.common.head.HeadState, got {type(state).__name__}")
     return state
 
 
@@ -252,12 +253,12 @@ def vergence_ranges(state, *, vergence_left=None, vergence_right=None) -> tuple[
 
 def optic_point(state, side: str) -> np.ndarray:
     """The ``side`` camera's optic point in the home frame, (3,) m."""
-    return camera2home(_check_state(state), headmod._check_side(side))[:3, 3].copy()
+    return camera2home(_check_state(state), check_side(side))[:3, 3].copy()
 
 
 def optical_axis(state, side: str) -> np.ndarray:
     """Unit direction (3,) of the ``side`` camera's optical axis in the home frame."""
-    return camera2home(_check_state(state), headmod._check_side(side))[:3, 2].copy()
+    return camera2home(_check_state(state), check_side(side))[:3, 2].copy()
 
 
 def axis_point(state, side: str, range_m) -> np.ndarray:
@@ -397,7 +398,7 @@ def aim_camera_at(target_home, side: str, *, vergence: float = 0.0,
     .. [1] Abbott & Ahuja, ICCV 1988, Section 2.2.1.
     """
     P = _point3("target_home", target_home)
-    headmod._check_side(side)
+    check_side(side)
     baseline_m = _positive("baseline_m", baseline_m)
     vergence = _positive("vergence", vergence, lo=0.0, lo_open=False, hi=VERGENCE_LIMIT_RAD)
     x, y, z = P
@@ -937,7 +938,7 @@ class FixationRecord:
 
     def save(self, path) -> Path:
         """Write the record as JSON (atomically); images are not saved."""
-        from .results import atomic_write_bytes
+        from vsrlib.common.files import atomic_write_bytes
 
         path = Path(path)
         text = json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n"
@@ -988,7 +989,7 @@ def ranges_agree(focus_range_m, vergence_range_m, *, agreement: float = DEFAULT_
 
 
 def _focus(device, side, calibration, focus_options):
-    from .focus import search_focus  # imported here so geometry works without the focus stage
+    from vsrlib.observer.cues.focus import search_focus  # imported here so geometry works without the focus stage
 
     frames0 = device.frames_grabbed
     result = search_focus(device, side, calibration, **focus_options)
@@ -1018,7 +1019,7 @@ def measure_attempt(device, target_home, calibration, *, index: int = 1, agreeme
     agreement : float
         Relative tolerance (see :func:`ranges_agree`).
     focus_options : dict, optional
-        Keyword options for :func:`vsrlib.focus.search_focus` (window, criterion, ...).
+        Keyword options for :func:`vsrlib.observer.cues.focus.search_focus` (window, criterion, ...).
     estimates : list, optional
         If given, the attempt's RangeEstimates are appended to it.
 
@@ -1158,7 +1159,7 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
     zoom_m, f_number : float
         Lens settings for fixation (default 105 mm, f/2.8).
     focus_options : dict, optional
-        Passed to :func:`vsrlib.focus.search_focus`.
+        Passed to :func:`vsrlib.observer.cues.focus.search_focus`.
     ncc_half_range_steps, ncc_window_px, ncc_method :
         See :func:`register_vergence`.
     min_ncc : float

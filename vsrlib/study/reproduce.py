@@ -54,9 +54,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .results import atomic_write_text
+from vsrlib.common.files import atomic_write_text
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 """The repository root: notebooks run with it as working directory."""
 DEFAULT_CONFIG = REPO_ROOT / "notebooks" / "reproduce.toml"
 DEFAULT_RESULTS = REPO_ROOT / "results"

@@ -4,7 +4,7 @@ This is what the real system knew about itself (Section 6.1 of the paper): the
 positions it commanded to its stepper motors and the geometry of the platform. It
 holds no scene and no hidden lens truth, so observer code may use it freely.
 
-Frames (see DESIGN.md): ``home`` is the world frame, origin at the platform centre
+Frames (see docs/architecture.md): ``home`` is the world frame, origin at the platform centre
 at start, x right, y down, z forward. ``head`` turns with the platform: pan about
 the home y axis, then tilt about the panned x axis, both through the platform
 centre. Each camera frame has its origin at the camera's optic point, z along its
@@ -24,7 +24,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .transforms import rotation_x, rotation_y, transform_from
+from vsrlib.common.transforms import rotation_x, rotation_y, transform_from
+from vsrlib.common.validate import SIDES, check_side
 
 BASELINE_M = 0.28
 """Distance between the two optic points (m)."""
@@ -45,17 +46,10 @@ F_NUMBER_STEP = 0.01
 FOCUS_STEPS = 1000
 """The focus motor runs over integer steps 0..FOCUS_STEPS (step 0 is past infinity)."""
 
-SIDES = ("left", "right")
 
 
 class MotorLimitError(ValueError):
     """A motor command outside the travel limits; the head refuses it and does not move."""
-
-
-def _check_side(side: str) -> str:
-    if side not in SIDES:
-        raise ValueError(f"camera side must be one of {SIDES}, got {side!r}")
-    return side
 
 
 def _steps(name: str, value: float, step: float, lo: float, hi: float, unit: str, scale: float) -> int:
@@ -136,11 +130,11 @@ class HeadState:
 
     def focus(self, side: str) -> int:
         """Focus motor step of the ``side`` lens."""
-        return self.focus_left if _check_side(side) == "left" else self.focus_right
+        return self.focus_left if check_side(side) == "left" else self.focus_right
 
     def vergence(self, side: str) -> float:
         """Inward vergence (rad) of the ``side`` camera."""
-        return self.vergence_left if _check_side(side) == "left" else self.vergence_right
+        return self.vergence_left if check_side(side) == "left" else self.vergence_right
 
     def as_dict(self) -> dict:
         """Human-readable positions: degrees, millimetres, steps."""
@@ -210,7 +204,7 @@ def head2home(pan: float, tilt: float) -> np.ndarray:
 
 def camera2head(side: str, vergence: float) -> np.ndarray:
     """Camera frame to head frame for a camera verged inward by ``vergence`` (rad)."""
-    _check_side(side)
+    check_side(side)
     sign = -1.0 if side == "left" else 1.0
     # inward: the left camera (at -x) turns towards +x, the right camera towards -x
     return transform_from(rotation_y(-sign * vergence), [sign * BASELINE_M / 2.0, 0.0, 0.0])

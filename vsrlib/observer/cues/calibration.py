@@ -4,16 +4,16 @@ The paper had no datasheet it trusted: "a test object was placed at a sequence o
 distances from one camera. The maximum of the focus criterion function was found for each
 distance, and least squares methods were used to fit a model based on the lens equation to
 these data" (Section 6.1). This module is that fit and its bookkeeping; the measurement
-itself (finding the best step at each distance) is :func:`vsrlib.focus.calibrate_focus`.
+itself (finding the best step at each distance) is :func:`vsrlib.observer.cues.focus.calibrate_focus`.
 
-Model (the datasheet's form, :class:`vsrlib.optics.FocusMotor`): at focal length f the
+Model (the datasheet's form, :class:`vsrlib.common.optics.FocusMotor`): at focal length f the
 lens-to-sensor distance at motor step n is
 
     s(n) = f + (f / f_ref)**2 * (offset + gain * n),      f_ref = 105 mm,
 
 and the thin-lens law 1/u + 1/s = 1/f (Section 2.3) gives the in-focus distance u(n).
 The observer knows the form and the datasheet values of offset and gain
-(:data:`vsrlib.optics.NOMINAL_FOCUS_MOTOR`); the true values differ a little and are
+(:data:`vsrlib.common.optics.NOMINAL_FOCUS_MOTOR`); the true values differ a little and are
 learnt here, separately at each zoom used.
 
 Least squares. For a known distance u_i the lens law gives the extension
@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .head import FOCUS_STEPS, SIDES, ZOOM_MAX_M, ZOOM_MIN_M, ZOOM_STEP_M
-from .optics import NOMINAL_FOCUS_MOTOR, REFERENCE_FOCAL_LENGTH_M, FocusMotor, image_distance
-from .results import atomic_write_text
+from vsrlib.common.head import FOCUS_STEPS, SIDES, ZOOM_MAX_M, ZOOM_MIN_M, ZOOM_STEP_M
+from vsrlib.common.optics import NOMINAL_FOCUS_MOTOR, REFERENCE_FOCAL_LENGTH_M, FocusMotor, image_distance
+from vsrlib.common.files import atomic_write_text
 
 __all__ = ["FocusCalibration", "LensCalibration", "CalibrationError", "fit_focus_model", "zoom_key",
            "CALIBRATION_FORMAT", "CALIBRATION_VERSION"]
@@ -129,7 +129,7 @@ class FocusCalibration:
     # ---------------------------------------------------------------- the model
     @property
     def motor(self) -> FocusMotor:
-        """The fitted model as a :class:`vsrlib.optics.FocusMotor`."""
+        """The fitted model as a :class:`vsrlib.common.optics.FocusMotor`."""
         return FocusMotor(self.offset_m, self.gain_m_per_step, self.reference_focal_length_m)
 
     @property
@@ -365,7 +365,7 @@ class LensCalibration:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"focus calibration file {str(path)!r} does not exist; run notebook "
-                                    "02_focus_search (or vsrlib.focus.calibrate_focus) to make it")
+                                    "02_focus_search (or vsrlib.observer.cues.focus.calibrate_focus) to make it")
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:

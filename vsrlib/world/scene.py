@@ -1,8 +1,8 @@
 """Analytic scenes: textured primitives, ray casting, and validated scene files.
 
-The world side of the project (DESIGN.md): a scene is a list of analytic primitives
+The world side of the project (docs/architecture.md): a scene is a list of analytic primitives
 (bounded plane, axis-aligned box, vertical cylinder), each carrying a
-:class:`~vsrlib.texture.Texture` in its own surface coordinates, lit by one distant
+:class:`~vsrlib.world.texture.Texture` in its own surface coordinates, lit by one distant
 light plus ambient light (Lambertian). Ray casting gives, per ray, the nearest hit
 distance, point, object id, surface normal, surface coordinates and radiance.
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .texture import Texture, albedo
+from vsrlib.world.texture import Texture, albedo
 
 _EPS_T = 1e-9
 _CHUNK = 16000

@@ -1,0 +1,2 @@
+"""Step 1 of Section 5: visual target selection, f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0)
+on the border of the map (Section 4.1.2)."""
