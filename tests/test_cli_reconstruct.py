@@ -8,7 +8,7 @@ import json
 import pytest
 
 from vsrlib.study import cli_reconstruct as cli
-from vsrlib.observer.map.surface_map import SurfaceMap
+from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--step-deg", "--quick", "--no-progress")
@@ -92,5 +92,5 @@ def test_one_fixation_run_writes_everything(tmp_path, capsys):
     assert m["fixation_order"] == ["barrel"] and m["occlusions_by_focus"] == 1
     assert m["occlusion_predicted_from_map"] is False          # one fixation: no map to predict from yet
     assert m["mean_abs_rel_error"] < 0.0015 and m["gross_error_fraction"] <= 0.001
-    assert SurfaceMap.load(out / "surface_map.npz").n_mapped == m["map_cells"] > 1000
+    assert load_map(out / "surface_map.npz").n_mapped == m["map_cells"] > 1000
     assert "1 fixation(s)" in capsys.readouterr().out

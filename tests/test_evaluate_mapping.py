@@ -9,6 +9,8 @@ import pytest
 
 import vsrlib.evaluate.mapping as em
 from vsrlib.common import head
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, directions_from_angles
+from vsrlib.observer.map.patch import SurfacePatch
 from vsrlib.observer.map import surface_map as sm
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import load_scene
@@ -24,18 +26,18 @@ def lab_map(*, noise=0.0, seed=0, az_deg=(-30, 30), el_deg=(-10, 10), **map_opti
     m = sm.SurfaceMap(**map_options)
     AZ, EL = np.meshgrid(m.azimuths, m.elevations)
     inside = (AZ >= az_deg[0] * DEG) & (AZ <= az_deg[1] * DEG) & (EL >= el_deg[0] * DEG) & (EL <= el_deg[1] * DEG)
-    d = sm.directions_from_angles(AZ[inside], EL[inside])
+    d = directions_from_angles(AZ[inside], EL[inside])
     hits = SCENE.raycast(np.zeros(3), d)
     ok = np.isfinite(hits.t)
     t = hits.t[ok] * (1.0 + noise * np.random.default_rng(seed).standard_normal(np.count_nonzero(ok)))
-    m.add_patch(sm.SurfacePatch(d[ok] * t[:, None], np.ones(t.size), 0, "stereo", LEFT, RIGHT, 0.0175))
+    m.add_patch(SurfacePatch(d[ok] * t[:, None], np.ones(t.size), 0, "stereo", LEFT, RIGHT, 0.0175))
     return m
 
 
 def test_perfect_map_of_the_lab_covers_the_field():
     m = lab_map()
     assert em.coverage(m, SCENE) == pytest.approx(1.0, abs=1e-9)
-    err = em.depth_errors(m, SCENE, field=sm.FIELD_OF_INTEREST_RAD)
+    err = em.depth_errors(m, SCENE, field=FIELD_OF_INTEREST_RAD)
     assert err["n"] == 600 * 200
     assert err["mean_abs_rel_error"] < 1e-12 and err["gross_error_fraction"] == 0.0
     assert set(err["per_object"]) == {"rear_wall", "table", "barrel", "box"}
@@ -81,10 +83,10 @@ def test_partial_maps_cover_their_share_of_the_field():
     # a gross error is not coverage
     bad = lab_map()
     P = bad.points().points_home
-    bad.add_patch(sm.SurfacePatch(P[:1000] * 1.5, np.ones(1000), 1, "focus", LEFT, RIGHT, 0.0175))
+    bad.add_patch(SurfacePatch(P[:1000] * 1.5, np.ones(1000), 1, "focus", LEFT, RIGHT, 0.0175))
     assert bad.history[-1].n_rejected == 1000                     # not more confident: kept out
     worse = sm.SurfaceMap()
-    worse.add_patch(sm.SurfacePatch(np.concatenate([P[:1000] * 1.5, P[1000:]]), np.ones(len(P)), 0, "stereo",
+    worse.add_patch(SurfacePatch(np.concatenate([P[:1000] * 1.5, P[1000:]]), np.ones(len(P)), 0, "stereo",
                                     LEFT, RIGHT, 0.0175))
     assert em.coverage(worse, SCENE) == pytest.approx(1.0 - 1000 / (600 * 200), abs=1e-9)
     err = em.depth_errors(worse, SCENE)
@@ -92,7 +94,7 @@ def test_partial_maps_cover_their_share_of_the_field():
 
 
 def test_true_ranges_and_function_truth():
-    d = sm.directions_from_angles(np.array([-10 * DEG, 0.0, 40 * DEG]), np.zeros(3))
+    d = directions_from_angles(np.array([-10 * DEG, 0.0, 40 * DEG]), np.zeros(3))
     t, ids = em.true_ranges(SCENE, d)
     assert t[0] == pytest.approx(3.6 / math.cos(10 * DEG)) and SCENE.object_names[ids[0]] == "rear_wall"
     # straight ahead: the barrel's front (axis x = 0.02 m, z = 2.62 m, radius 0.12 m)
@@ -104,8 +106,8 @@ def test_true_ranges_and_function_truth():
 
     m = sm.SurfaceMap()
     AZ, EL = np.meshgrid(m.azimuths, m.elevations)
-    dd = sm.directions_from_angles(AZ, EL).reshape(-1, 3)
-    m.add_patch(sm.SurfacePatch(dd * frontal(dd)[:, None], np.ones(len(dd)), 0, "stereo", LEFT, RIGHT, 0.0175))
+    dd = directions_from_angles(AZ, EL).reshape(-1, 3)
+    m.add_patch(SurfacePatch(dd * frontal(dd)[:, None], np.ones(len(dd)), 0, "stereo", LEFT, RIGHT, 0.0175))
     assert em.coverage(m, frontal) == pytest.approx(1.0)
     err = em.depth_errors(m, frontal)
     assert err["per_object"] == {} and err["mean_abs_rel_error"] < 1e-12

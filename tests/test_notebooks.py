@@ -208,7 +208,7 @@ def test_06_frontal_failure(quick_results):
 def test_07_integration_ablation(quick_results):
     from vsrlib.observer.ablation import SINGLE_CUE_METHODS
     from vsrlib.common.optics import focal_length_px
-    from vsrlib.observer.map.surface_map import directions_from_angles
+    from vsrlib.observer.map.field import directions_from_angles
 
     m = metrics_of(quick_results, "07_integration_ablation")
     a = m["ablation"]

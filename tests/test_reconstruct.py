@@ -21,7 +21,9 @@ from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import scene_from_dict
 from vsrlib.observer.estimate.stereo import LocalSurface, SeedGrid
-from vsrlib.observer.map.surface_map import SurfaceMap, patch_from_camera_points
+from vsrlib.observer.map.io import load_map
+from vsrlib.observer.map.patch import patch_from_camera_points
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 LAB_SEED = 3
 
@@ -137,7 +139,7 @@ def test_save_writes_map_and_logs(lab_run, tmp_path):
     written = run.save(tmp_path)
     assert {"surface_map.npz", "surface_map.ply", "fixation_log.csv", "occlusion_log.csv",
             "map_after_fixation_1.npz", "map_after_fixation_2.npz"} <= set(written)
-    loaded = SurfaceMap.load(tmp_path / "surface_map.npz")
+    loaded = load_map(tmp_path / "surface_map.npz")
     np.testing.assert_array_equal(loaded.mapped, run.map.mapped)
     import pandas as pd
     log = pd.read_csv(tmp_path / "fixation_log.csv")
@@ -191,7 +193,7 @@ class _SideRecorder:
 
 def _barrel_map(world):
     """A map holding the true barrel surface the left camera sees at pan 0 (test-only, from truth)."""
-    from vsrlib.observer.map.surface_map import SurfacePatch
+    from vsrlib.observer.map.patch import SurfacePatch
 
     state = HeadState()
     P = world.truth.points_home("left", state)

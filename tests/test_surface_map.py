@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import math
-import os
 
 import numpy as np
 import pytest
 
 from vsrlib.common import head
-from vsrlib.observer.map import surface_map as sm
 from vsrlib.common.transforms import invert_transform, transform_points
+from vsrlib.observer.map import surface_map as sm
+from vsrlib.observer.map.field import angles_from_points, directions_from_angles
+from vsrlib.observer.map.io import load_map, save_map, write_ply
+from vsrlib.observer.map.occlusion import count_occluders, line_of_sight_blocked, predict_occlusion
+from vsrlib.observer.map.patch import SurfacePatch, patch_from_camera_points
+from vsrlib.observer.map.range_prediction import predict_range
 
 DEG = math.pi / 180.0
 STATE = head.HeadState()
@@ -38,7 +43,7 @@ def plane_points(normal, point, az_range_deg, el_range_deg, *, per_cell=1.0, res
         az_c = np.arange(a0 + resolution / 2, a1, resolution)
         el_c = np.arange(e0 + resolution / 2, e1, resolution)
         az, el = (v.ravel() for v in np.meshgrid(az_c, el_c))
-    d = sm.directions_from_angles(az, el)
+    d = directions_from_angles(az, el)
     t = (n @ np.asarray(point, float)) / (d @ n)
     if noise:
         t = t * (1.0 + noise * rng.standard_normal(t.size))
@@ -47,7 +52,7 @@ def plane_points(normal, point, az_range_deg, el_range_deg, *, per_cell=1.0, res
 
 def patch(P, *, confidence=None, fixation=0, cue="stereo"):
     c = np.ones(len(P)) if confidence is None else np.broadcast_to(confidence, (len(P),)).astype(float)
-    return sm.SurfacePatch(P, c, fixation, cue, LEFT, RIGHT, ZOOM)
+    return SurfacePatch(P, c, fixation, cue, LEFT, RIGHT, ZOOM)
 
 
 def plane_distance(P, normal, point):
@@ -64,12 +69,12 @@ def test_directions_and_angles_round_trip():
     rng = np.random.default_rng(1)
     az, el = rng.uniform(-1.5, 1.5, 100), rng.uniform(-1.2, 1.2, 100)
     r = rng.uniform(0.5, 5.0, 100)
-    P = sm.directions_from_angles(az, el) * r[:, None]
-    az2, el2, r2 = sm.angles_from_points(P)
+    P = directions_from_angles(az, el) * r[:, None]
+    az2, el2, r2 = angles_from_points(P)
     np.testing.assert_allclose([az2, el2, r2], [az, el, r], atol=1e-12)
     # azimuth positive to the right (+x), elevation positive up (-y)
-    np.testing.assert_allclose(sm.directions_from_angles(10 * DEG, 0.0)[0], math.sin(10 * DEG))
-    assert sm.directions_from_angles(0.0, 10 * DEG)[1] < 0
+    np.testing.assert_allclose(directions_from_angles(10 * DEG, 0.0)[0], math.sin(10 * DEG))
+    assert directions_from_angles(0.0, 10 * DEG)[1] < 0
 
 
 def test_grid_geometry_and_is_mapped():
@@ -138,7 +143,7 @@ def test_disagreeing_estimate_rejected_unless_more_confident():
 
 
 def test_within_patch_outliers_are_dropped_by_the_weighted_median():
-    d = sm.directions_from_angles(0.02 * DEG, 0.03 * DEG)       # all four in one cell
+    d = directions_from_angles(0.02 * DEG, 0.03 * DEG)       # all four in one cell
     P = np.stack([d * 2.50, d * 2.51, d * 2.49, d * 3.60])
     m = small_map()
     rep = m.add_patch(patch(P))
@@ -155,7 +160,7 @@ def test_patch_from_camera_points_is_a_rigid_transform_keeping_pixels():
     conf = np.full((H, W), 0.9)
     P_left[1, 2] = np.nan
     conf[4, 5] = 0.0
-    p = sm.patch_from_camera_points(P_left, conf, L, R, zoom_m=ZOOM, fixation=3, origin=(100, 200))
+    p = patch_from_camera_points(P_left, conf, L, R, zoom_m=ZOOM, fixation=3, origin=(100, 200))
     assert len(p) == H * W - 2
     valid = np.ones((H, W), bool)
     valid[1, 2] = valid[4, 5] = False
@@ -172,28 +177,28 @@ def test_bad_patches_are_refused_with_clear_errors():
     P = plane_points([0, 0, -1], [0, 0, 3.0], (-1, 1), (-1, 1))
     ones = np.ones(len(P))
     with pytest.raises(ValueError, match=r"points_home must have shape \(N, 3\)"):
-        sm.SurfacePatch(P[:, :2], ones, 0, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P[:, :2], ones, 0, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="confidence must have shape"):
-        sm.SurfacePatch(P, ones[:-1], 0, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P, ones[:-1], 0, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="within 0..1"):
-        sm.SurfacePatch(P, ones * 1.5, 0, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P, ones * 1.5, 0, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="zero for every point"):
-        sm.SurfacePatch(P, ones * 0, 0, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P, ones * 0, 0, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="cue must be one of"):
-        sm.SurfacePatch(P, ones, 0, "sonar", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P, ones, 0, "sonar", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="fixation must be an integer >= 0"):
-        sm.SurfacePatch(P, ones, -1, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(P, ones, -1, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="left_cam2home must be a rigid transform"):
-        sm.SurfacePatch(P, ones, 0, "stereo", LEFT * 2, RIGHT, ZOOM)
+        SurfacePatch(P, ones, 0, "stereo", LEFT * 2, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="right_cam2home must be a 4 x 4"):
-        sm.SurfacePatch(P, ones, 0, "stereo", LEFT, RIGHT[:3], ZOOM)
+        SurfacePatch(P, ones, 0, "stereo", LEFT, RIGHT[:3], ZOOM)
     with pytest.raises(ValueError, match="points_home must be finite"):
-        sm.SurfacePatch(np.full((3, 3), np.nan), np.ones(3), 0, "stereo", LEFT, RIGHT, ZOOM)
+        SurfacePatch(np.full((3, 3), np.nan), np.ones(3), 0, "stereo", LEFT, RIGHT, ZOOM)
     with pytest.raises(ValueError, match="P_left has no valid point"):
-        sm.patch_from_camera_points(np.full((4, 4, 3), np.nan), np.ones((4, 4)), LEFT, RIGHT, zoom_m=ZOOM,
+        patch_from_camera_points(np.full((4, 4, 3), np.nan), np.ones((4, 4)), LEFT, RIGHT, zoom_m=ZOOM,
                                     fixation=0)
     with pytest.raises(ValueError, match=r"P_left must have shape \(H, W, 3\)"):
-        sm.patch_from_camera_points(np.zeros((4, 3)), np.ones(4), LEFT, RIGHT, zoom_m=ZOOM, fixation=0)
+        patch_from_camera_points(np.zeros((4, 3)), np.ones(4), LEFT, RIGHT, zoom_m=ZOOM, fixation=0)
     with pytest.raises(TypeError, match="add_patch needs a SurfacePatch"):
         small_map().add_patch(P)
 
@@ -203,10 +208,10 @@ def test_bad_map_parameters_are_refused():
         sm.SurfaceMap(resolution=0.1)                                # degrees by mistake
     with pytest.raises(ValueError, match="azimuth_range must be"):
         sm.SurfaceMap(azimuth_range=(-45, 45))
-    with pytest.raises(ValueError, match="relative_tolerance must be a finite number > 0"):
+    with pytest.raises(ValueError, match="relative_tolerance must be > 0"):
         sm.SurfaceMap(relative_tolerance=-0.1)
-    with pytest.raises(ValueError, match="neighbours must be an integer >= 3"):
-        small_map().predict_range(0.0, 0.0, neighbours=1)
+    with pytest.raises(ValueError, match="neighbours must be >= 3"):
+        predict_range(small_map(), 0.0, 0.0, neighbours=1)
 
 
 # ---------------------------------------------------------- segments and the border
@@ -224,7 +229,7 @@ def test_segments_split_at_depth_discontinuities():
 def test_border_is_the_perimeter_with_outward_directions():
     m = small_map()
     P = plane_points([0, 0, -1], [0, 0, 3.0], (-5, 5), (-3, 3))
-    az, el, _ = sm.angles_from_points(P)
+    az, el, _ = angles_from_points(P)
     hole = (np.abs(az) < 0.12 * DEG) & (np.abs(el) < 0.12 * DEG)   # 2 x 2 dropout inside
     speck = plane_points([0, 0, -1], [0, 0, 3.0], (10, 10.2), (8, 8.2))  # 2 x 2 isolated cells
     m.add_patch(patch(np.concatenate([P[~hole], speck])))
@@ -251,8 +256,8 @@ def test_predict_range_extends_a_plane_past_the_border(normal):
     m.add_patch(patch(plane_points(normal, point, (-8, 0), (-4, 4))))
     az = np.array([0.5, 1.0, 2.0, 1.0, 1.0]) * DEG
     el = np.array([0.0, 0.0, 0.0, 2.0, -3.0]) * DEG
-    pred = m.predict_range(az, el, full_output=True)
-    d = sm.directions_from_angles(az, el)
+    pred = predict_range(m, az, el, full_output=True)
+    d = directions_from_angles(az, el)
     n = np.asarray(normal) / np.linalg.norm(normal)
     true = (n @ point) / (d @ n)
     assert np.all(pred.method == 1)                               # a plane fit, not the fallback
@@ -262,28 +267,28 @@ def test_predict_range_extends_a_plane_past_the_border(normal):
     noisy = small_map()
     noisy.add_patch(patch(plane_points(normal, point, (-8, 0), (-4, 4), per_cell=3,
                                        rng=np.random.default_rng(3), noise=0.003)))
-    np.testing.assert_allclose(noisy.predict_range(az[:2], el[:2]), true[:2], rtol=0.005)
+    np.testing.assert_allclose(predict_range(noisy, az[:2], el[:2]), true[:2], rtol=0.005)
 
 
 def test_predict_range_follows_the_nearest_surface_and_falls_back_when_grazing():
     m = small_map()
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 2.5], (-6, -1), (-3, 3))))   # near plate
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 3.6], (1, 6), (-3, 3))))     # far wall
-    r = m.predict_range(np.array([-0.6, 0.6]) * DEG, np.zeros(2))
+    r = predict_range(m, np.array([-0.6, 0.6]) * DEG, np.zeros(2))
     np.testing.assert_allclose(r, [2.5 / math.cos(0.6 * DEG), 3.6 / math.cos(0.6 * DEG)], rtol=1e-6)
     # seeded from a wall cell, the same direction extends the wall instead of the plate
     wall_cell = m.cell_index(1.05 * DEG, 0.05 * DEG)[:2]
-    seeded = m.predict_range(-0.6 * DEG, 0.0, seed_cells=(wall_cell[0][None], wall_cell[1][None]))
+    seeded = predict_range(m, -0.6 * DEG, 0.0, seed_cells=(wall_cell[0][None], wall_cell[1][None]))
     np.testing.assert_allclose(seeded, 3.6 / math.cos(0.6 * DEG), rtol=1e-6)
     with pytest.raises(ValueError, match="seed_cells must be two integer arrays"):
-        m.predict_range(np.zeros(2), np.zeros(2), seed_cells=(np.zeros(1, int), np.zeros(1, int)))
+        predict_range(m, np.zeros(2), np.zeros(2), seed_cells=(np.zeros(1, int), np.zeros(1, int)))
     # a floor seen at grazing incidence (85 deg from its normal): the plane is not trusted
     floor = small_map()
     floor.add_patch(patch(plane_points([0, -1, 0], [0, 0.3, 0], (-3, 3), (-11, -5.5))))
-    pred = floor.predict_range(0.0, -5.0 * DEG, full_output=True)
+    pred = predict_range(floor, 0.0, -5.0 * DEG, full_output=True)
     assert pred.method == 2 and np.isfinite(pred.range)
     # nothing within the search radius: NaN
-    assert np.isnan(m.predict_range(15 * DEG, 10 * DEG))
+    assert np.isnan(predict_range(m, 15 * DEG, 10 * DEG))
 
 
 # ------------------------------------------------------------------ Figure 3
@@ -296,7 +301,7 @@ def figure3_map():
     x_a = 0.14 - 0.14 * 3.6 / 2.5
     m = sm.SurfaceMap(azimuth_range=(-15 * DEG, 15 * DEG), elevation_range=(-10 * DEG, 10 * DEG))
     AZ, EL = np.meshgrid(m.azimuths, m.elevations)
-    d = sm.directions_from_angles(AZ, EL).reshape(-1, 3)
+    d = directions_from_angles(AZ, EL).reshape(-1, 3)
 
     def frontal(z, x0, x1):
         P = d * (z / d[:, 2])[:, None]
@@ -310,7 +315,7 @@ def figure3_map():
 
 def test_occlusion_prediction_on_the_geometry_of_figure_3():
     m, x_a, AZ, EL = figure3_map()
-    occ = sm.predict_occlusion(m, LEFT, RIGHT, ZOOM)
+    occ = predict_occlusion(m, LEFT, RIGHT, ZOOM)
     # B's left side region is seen by the left camera and not by the right one
     assert occ.any and occ.hidden_from_right.sum() > 0 and occ.hidden_from_left.sum() == 0
     assert np.all(occ.transitions[:, 0] == 0)                     # found in the left image
@@ -343,7 +348,7 @@ def test_no_occlusion_predicted_when_both_cameras_see_the_gap():
     m = sm.SurfaceMap(azimuth_range=(-15 * DEG, 15 * DEG), elevation_range=(-10 * DEG, 10 * DEG))
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 3.6], (-10, 3), (-4, 4))))
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 2.5], (7, 10), (-4, 4))))
-    occ = sm.predict_occlusion(m, LEFT, RIGHT, ZOOM)
+    occ = predict_occlusion(m, LEFT, RIGHT, ZOOM)
     for labels in (occ.left_labels, occ.right_labels):          # both surfaces in view on one row
         assert set(np.unique(labels[labels.shape[0] // 2])) == {-1, 0, 1}
     assert not occ.any and not occ.occluded.any() and len(occ.transitions) == 0
@@ -352,13 +357,27 @@ def test_no_occlusion_predicted_when_both_cameras_see_the_gap():
 def test_line_of_sight_blocked_by_the_near_box():
     m, x_a, _, _ = figure3_map()
     wall_point = np.array([0.03, 0.0, 3.6])      # behind B's left edge as seen from the right
-    assert sm.line_of_sight_blocked(m, wall_point, RIGHT)
-    assert not sm.line_of_sight_blocked(m, wall_point, LEFT)
+    assert line_of_sight_blocked(m, wall_point, RIGHT)
+    assert not line_of_sight_blocked(m, wall_point, LEFT)
     # a point on the mapped surface itself is not hidden, nor one in front of everything
-    got = sm.line_of_sight_blocked(m, np.array([[-0.5, 0.0, 3.6], [0.2, 0.0, 2.0]]), RIGHT[:3, 3])
+    got = line_of_sight_blocked(m, np.array([[-0.5, 0.0, 3.6], [0.2, 0.0, 2.0]]), RIGHT[:3, 3])
     assert got.tolist() == [False, False]
     with pytest.raises(ValueError, match="viewpoint must be a point"):
-        sm.line_of_sight_blocked(m, wall_point, np.zeros(2))
+        line_of_sight_blocked(m, wall_point, np.zeros(2))
+
+
+def test_count_occluders_counts_nearer_points_on_each_line_of_sight():
+    # from the origin: three points on the z axis nearer than (1 - 5%) of 4 m, one at the
+    # target's own distance, one behind it; one point on the line to (1, 0, 4) at half its distance
+    cloud = np.array([[0, 0, 1.0], [0, 0, 2.0], [0, 0, 3.0], [0, 0, 4.0], [0, 0, 5.0], [0.5, 0, 2.0]])
+    Q = np.array([[0, 0, 4.0], [1.0, 0, 4.0], [0, 1.0, 4.0]])
+    counts = count_occluders(cloud, Q, np.zeros(3), 1 * DEG, 0.05)
+    assert counts.tolist() == [3, 1, 0]
+    # without the margin the point at the target's distance is still not nearer; a wider cone
+    # about (1, 0, 4) (14 deg from the z axis) takes in none of the axis points at 10 deg
+    assert count_occluders(cloud, Q, np.zeros(3), 10 * DEG, 0.0).tolist() == [3, 1, 0]
+    # the viewpoint moved onto the far side: only the point at 5 m lies between it and (0, 0, 4)
+    assert count_occluders(cloud, Q[:1], np.array([0, 0, 6.0]), 1 * DEG, 0.05).tolist() == [1]
 
 
 # ------------------------------------------------------------ export, copy, save
@@ -381,7 +400,7 @@ def test_ply_round_trip(tmp_path):
     m.add_patch(patch(plane_points([0.2, 0, -1], [0, 0, 3.0], (-2, 0), (-1, 1)), confidence=0.7, fixation=0))
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 2.0], (0, 2), (-1, 1)), confidence=0.9, fixation=4,
                       cue="focus"))
-    path = m.write_ply(tmp_path / "map.ply")
+    path = write_ply(m, tmp_path / "map.ply")
     assert [p.name for p in tmp_path.iterdir()] == ["map.ply"]     # no temporary file left
     props, V, F = parse_ply(path)
     assert props == ["x", "y", "z", "weight", "fixation", "cue"]
@@ -397,7 +416,7 @@ def test_ply_round_trip(tmp_path):
     np.testing.assert_array_equal(F[:, 1:], faces)
     assert len(faces) == 2 * (2 * 19 * 19)
     assert np.all(np.ptp(np.linalg.norm(verts[faces], axis=2), axis=1) < 0.1)
-    props2, V2, F2 = parse_ply(m.write_ply(tmp_path / "points.ply", faces=False))
+    props2, V2, F2 = parse_ply(write_ply(m, tmp_path / "points.ply", faces=False))
     assert len(V2) == len(mp) and len(F2) == 0
 
 
@@ -406,8 +425,8 @@ def test_save_load_and_copy(tmp_path):
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 3.0], (-2, 2), (-1, 1)), confidence=0.6, fixation=2))
     m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 3.0], (0, 4), (-1, 1)), confidence=0.8, fixation=3,
                       cue="vergence"))
-    path = m.save(tmp_path / "map.npz")
-    m2 = sm.SurfaceMap.load(path)
+    path = save_map(m, tmp_path / "map.npz")
+    m2 = load_map(path)
     assert m2.shape == m.shape and m2.extent == pytest.approx(m.extent)
     for grid in ("range_grid", "weight_grid", "fixation_grid", "cue_grid", "count_grid"):
         np.testing.assert_array_equal(getattr(m2, grid)(), getattr(m, grid)())
@@ -417,10 +436,44 @@ def test_save_load_and_copy(tmp_path):
     assert c.n_mapped > m.n_mapped and m.n_mapped == m2.n_mapped
     assert len(c.history) == 3 and len(m.history) == 2
     with pytest.raises(ValueError, match="saved as .npz"):
-        m.save(tmp_path / "map.txt")
+        save_map(m, tmp_path / "map.txt")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="cannot read a surface map"):
-        sm.SurfaceMap.load(tmp_path / "junk.npz")
+        load_map(tmp_path / "junk.npz")
+    saved = dict(np.load(path))
+    meta = json.loads(str(saved["meta"]))
+    np.savez(tmp_path / "future.npz", **{**saved, "meta": np.array(json.dumps({**meta, "format_version": 99}))})
+    with pytest.raises(ValueError, match="surface map format 99, this code reads 1"):
+        load_map(tmp_path / "future.npz")
+    np.savez(tmp_path / "other.npz", rows=saved["rows"])
+    with pytest.raises(ValueError, match="not a surface map file"):
+        load_map(tmp_path / "other.npz")
+
+
+def test_cell_state_accessors():
+    m = small_map()
+    m.add_patch(patch(plane_points([0, 0, -1], [0, 0, 3.0], (-1, 1), (-1, 1)), confidence=0.5, fixation=1))
+    view = m.cell_points
+    with pytest.raises(ValueError):
+        view[0, 0, 0] = 1.0                                          # read-only
+    mapped = m.mapped
+    np.testing.assert_array_equal(view[mapped], m.point_grid()[mapped])
+    assert not view[~mapped].any()                                   # zeros where unmapped
+    cells = m.mapped_cells()
+    assert set(cells) == {"rows", "cols", *sm.CELL_ARRAYS} and len(cells["rows"]) == m.n_mapped == 400
+    rebuilt = sm.SurfaceMap.from_mapped_cells(cells, azimuth_min=m.azimuth_min, elevation_max=m.elevation_max,
+                                              shape=m.shape, resolution=m.resolution,
+                                              relative_tolerance=m.relative_tolerance,
+                                              discontinuity=m.discontinuity, history=m.history)
+    for grid in ("range_grid", "weight_grid", "fixation_grid", "cue_grid", "count_grid", "segments"):
+        np.testing.assert_array_equal(getattr(rebuilt, grid)(), getattr(m, grid)())
+
+
+def test_map_functions_refuse_a_non_map():
+    for call in (lambda: predict_range("map", 0.0, 0.0), lambda: predict_occlusion(None, LEFT, RIGHT, ZOOM),
+                 lambda: line_of_sight_blocked([], np.zeros(3), LEFT)):
+        with pytest.raises(TypeError, match="surface_map must be a SurfaceMap"):
+            call()
 
 
 def test_to_pyvista():
@@ -441,4 +494,4 @@ def test_a_million_directions():
     assert len(P) > 500_000 and rep.n_new == len(P) and m.n_mapped == len(P)
     b = m.border()
     assert len(b) == 2 * (1200 + 500) - 4
-    assert np.isfinite(m.predict_range(61 * DEG, 0.0))
+    assert np.isfinite(predict_range(m, 61 * DEG, 0.0))

@@ -8,6 +8,9 @@ import numpy as np
 import pytest
 
 from vsrlib.common import head
+from vsrlib.observer.map.field import directions_from_angles
+from vsrlib.observer.map.occlusion import line_of_sight_blocked, predict_occlusion
+from vsrlib.observer.map.patch import SurfacePatch
 from vsrlib.observer.map import surface_map as sm
 from vsrlib.observer.select import targets as tg
 
@@ -21,12 +24,12 @@ def frontal(z, az_deg, el_deg, resolution=0.1 * DEG):
     (a0, a1), (e0, e1) = np.radians(az_deg), np.radians(el_deg)
     az, el = np.meshgrid(np.arange(a0 + resolution / 2, a1, resolution),
                          np.arange(e0 + resolution / 2, e1, resolution))
-    d = sm.directions_from_angles(az.ravel(), el.ravel())
+    d = directions_from_angles(az.ravel(), el.ravel())
     return d * (z / d[:, 2])[:, None]
 
 
 def add(m, P, fixation=0):
-    m.add_patch(sm.SurfacePatch(P, np.ones(len(P)), fixation, "stereo", LEFT, RIGHT, 0.0175))
+    m.add_patch(SurfacePatch(P, np.ones(len(P)), fixation, "stereo", LEFT, RIGHT, 0.0175))
 
 
 def two_candidate_map():
@@ -38,7 +41,7 @@ def two_candidate_map():
 
 
 def direction(az_deg, el_deg, r):
-    return sm.directions_from_angles(az_deg * DEG, el_deg * DEG) * r
+    return directions_from_angles(az_deg * DEG, el_deg * DEG) * r
 
 
 def check_terms(choice, Pi, P0):
@@ -117,7 +120,7 @@ def test_occluded_and_excluded_directions_are_skipped():
     assert again.skipped["excluded"] > 0
     assert tg.angle_between(again.target_home, best.target_home) >= 0.5 * DEG
     # an OcclusionPrediction is accepted as well
-    occ = sm.predict_occlusion(m, LEFT, RIGHT, 0.0175)
+    occ = predict_occlusion(m, LEFT, RIGHT, 0.0175)
     assert tg.select_target(m, far_point, far_point, occlusion=occ).found
 
 
@@ -131,7 +134,7 @@ def test_field_and_travel_limits_are_respected():
     # a patch at the end of the pan travel: the outward step past 90 deg is refused
     wide = sm.SurfaceMap.for_travel_range(resolution=0.25 * DEG)
     az, el = np.meshgrid(np.arange(86.125, 89.9, 0.25) * DEG, np.arange(-1.875, 2, 0.25) * DEG)
-    add(wide, sm.directions_from_angles(az, el).reshape(-1, 3) * 3.0)   # 16 x 16 cells at 3 m
+    add(wide, directions_from_angles(az, el).reshape(-1, 3) * 3.0)   # 16 x 16 cells at 3 m
     here = direction(88, 0, 3.0)
     choice = tg.select_target(wide, here, here, k1=0.0, k2=0.0, k3=1.0)
     assert choice.found and choice.skipped["limits"] > 0
@@ -143,7 +146,7 @@ def test_line_of_sight_check_drops_targets_the_map_hides():
     x_a = 0.14 - 0.14 * 3.6 / 2.5
     m = sm.SurfaceMap(azimuth_range=(-15 * DEG, 15 * DEG), elevation_range=(-10 * DEG, 10 * DEG))
     AZ, EL = np.meshgrid(m.azimuths, m.elevations)
-    d = sm.directions_from_angles(AZ, EL).reshape(-1, 3)
+    d = directions_from_angles(AZ, EL).reshape(-1, 3)
     PA, PB = d * (3.6 / d[:, 2])[:, None], d * (2.5 / d[:, 2])[:, None]
     in_b = (PB[:, 0] >= 0) & (PB[:, 0] <= 0.5) & (np.abs(PB[:, 1]) <= 0.3)
     in_a = (PA[:, 0] >= -1.0) & (PA[:, 0] <= x_a) & (np.abs(PA[:, 1]) <= 0.3) & ~in_b
@@ -151,14 +154,14 @@ def test_line_of_sight_check_drops_targets_the_map_hides():
     first = direction(-3, 0, 3.6 / math.cos(3 * DEG))                  # P0 on the wall, near its right edge
     blind = tg.select_target(m, first, first, k1=0.0, k2=0.0, k3=1.0, check_line_of_sight=False)
     assert blind.border_point_home[2] == pytest.approx(3.6) and blind.outward[0] > 0.9
-    assert sm.line_of_sight_blocked(m, blind.target_home, tg._optic_points(blind.target_azimuth,
+    assert line_of_sight_blocked(m, blind.target_home, tg._optic_points(blind.target_azimuth,
                                                                           blind.target_elevation)[1])
     seen = tg.select_target(m, first, first, k1=0.0, k2=0.0, k3=1.0)
     assert seen.skipped["line_of_sight"] > 0
     assert seen.f > blind.f
     left_o, right_o = tg._optic_points(seen.target_azimuth, seen.target_elevation)
-    assert not sm.line_of_sight_blocked(m, seen.target_home, left_o)
-    assert not sm.line_of_sight_blocked(m, seen.target_home, right_o)
+    assert not line_of_sight_blocked(m, seen.target_home, left_o)
+    assert not line_of_sight_blocked(m, seen.target_home, right_o)
 
 
 def test_nothing_left_to_map():

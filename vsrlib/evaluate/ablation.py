@@ -35,7 +35,8 @@ import pandas as pd
 
 from vsrlib.observer.ablation import DEFAULT_METHODS, METHOD_DESCRIPTIONS, SINGLE_CUE_METHODS, Ablation, MethodRun, run_methods
 from vsrlib.world.scene import Scene
-from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, check_field
+from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.evaluate.mapping import coverage, depth_errors, map_errors
 
 __all__ = ["ABLATION_COLUMNS", "PAIRED_COLUMNS", "ACCURACY_CODES", "ablation_table", "accuracy_grid",

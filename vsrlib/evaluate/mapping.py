@@ -27,7 +27,8 @@ import math
 import numpy as np
 
 from vsrlib.world.scene import Scene
-from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field, directions_from_angles
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, check_field, directions_from_angles
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 __all__ = ["true_ranges", "map_errors", "coverage", "depth_errors"]
 

@@ -23,7 +23,8 @@ import numpy as np
 from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.patches import Patch, Rectangle
 
-from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 __all__ = ["CUE_COLOURS", "plot_ablation_bars", "plot_ablation_panoramas", "plot_ablation_accuracy"]
 

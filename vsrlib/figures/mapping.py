@@ -27,7 +27,9 @@ import numpy as np
 
 from vsrlib.common.head import BASELINE_M, ZOOM_MIN_M
 from vsrlib.common.optics import focal_length_px
-from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, OcclusionPrediction, SurfaceMap, angles_from_points, check_field
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
+from vsrlib.observer.map.occlusion import OcclusionPrediction
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 __all__ = ["disparity_like", "plot_map_panorama", "plot_map_after", "plot_figure3", "plot_fixation_top_view",
            "plot_coverage", "plot_map_3d", "render_map_pyvista", "plot_map_3d_view"]

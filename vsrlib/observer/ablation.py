@@ -94,7 +94,8 @@ from vsrlib.common.optics import focal_length_px, pixel_directions
 from vsrlib.observer.loop import (MERGE_FILTER_DEFAULTS, Reconstruction, merge_filter_options, patch_from_local_surface,
                           reconstruct)
 from vsrlib.observer.estimate.stereo import estimate_local_surface
-from vsrlib.observer.map.surface_map import SurfaceMap, SurfacePatch, patch_from_camera_points
+from vsrlib.observer.map.patch import SurfacePatch, patch_from_camera_points
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 __all__ = [
     "METHODS", "SINGLE_CUE_METHODS", "DEFAULT_METHODS", "METHOD_CUES", "METHOD_DESCRIPTIONS", "ScanStep", "Scan",

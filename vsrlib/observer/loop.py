@@ -112,8 +112,11 @@ from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import MotorLimitError, camera2home
 from vsrlib.observer.estimate.stereo import LocalSurface, estimate_local_surface
 from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
-from vsrlib.observer.map.surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
-                          line_of_sight_blocked, patch_from_camera_points, predict_occlusion)
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
+from vsrlib.observer.map.io import save_map, write_ply
+from vsrlib.observer.map.occlusion import line_of_sight_blocked, predict_occlusion
+from vsrlib.observer.map.patch import patch_from_camera_points
+from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.observer.select.targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
                       WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, select_target)
 
@@ -785,13 +788,13 @@ class Reconstruction:
         out.mkdir(parents=True, exist_ok=True)
         written = {}
         if self.map is not None:
-            written["surface_map.npz"] = self.map.save(out / "surface_map.npz")
+            written["surface_map.npz"] = save_map(self.map, out / "surface_map.npz")
             if ply:
-                written["surface_map.ply"] = self.map.write_ply(out / "surface_map.ply")
+                written["surface_map.ply"] = write_ply(self.map, out / "surface_map.ply")
             if per_fixation_maps:
                 for k, m in enumerate(self.maps, start=1):
                     name = f"map_after_fixation_{k}.npz"
-                    written[name] = m.save(out / name)
+                    written[name] = save_map(m, out / name)
         for name, frame in (("fixation_log.csv", self.log), ("occlusion_log.csv", self.occlusions)):
             atomic_write_text(out / name, frame.to_csv(index=False, float_format="%.6g"))
             written[name] = out / name

@@ -54,7 +54,7 @@ FIGURE_NAMES = ("figure3_occlusion_prediction", "figure9_map_after_2", "figure10
 def _field_objects(surface_map, scene, field):
     """Object id (-1: none) of the true surface along each field cell's centre direction."""
     from vsrlib.evaluate import true_ranges
-    from vsrlib.observer.map.surface_map import check_field, directions_from_angles
+    from vsrlib.observer.map.field import check_field, directions_from_angles
 
     az0, az1, el0, el1 = check_field(field)
     cols = np.flatnonzero((surface_map.azimuths >= az0) & (surface_map.azimuths <= az1))

@@ -44,8 +44,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsrlib.common import head as _head
-from vsrlib.observer.map.surface_map import (OcclusionPrediction, RangePrediction, SurfaceMap, _count_occluders, check_field,
-                          directions_from_angles)
+from vsrlib.observer.map.field import check_field, directions_from_angles
+from vsrlib.observer.map.occlusion import OcclusionPrediction, count_occluders
+from vsrlib.observer.map.range_prediction import RangePrediction, predict_range
+from vsrlib.observer.map.surface_map import SurfaceMap
 
 __all__ = ["DEFAULT_K1_PER_M", "DEFAULT_K2_PER_RAD", "DEFAULT_K3_PER_RAD", "DEFAULT_STEP_RAD",
            "WIDE_VIEW_HALF_WIDTH_RAD", "TargetChoice", "select_target", "angle_between", "symmetric_fixation",
@@ -473,8 +475,8 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
     for s in range(0, min(order.size, max_tries), 32):
         batch = order[s:min(s + 32, max_tries)]
         # extend the border point's own surface (Section 6.3: "this surface extends smoothly")
-        pred = surface_map.predict_range(az_t[batch], el_t[batch], seed_cells=(border.rows[batch], border.cols[batch]),
-                                         full_output=True)
+        pred = predict_range(surface_map, az_t[batch], el_t[batch], seed_cells=(border.rows[batch], border.cols[batch]),
+                             full_output=True)
         for j, idx in enumerate(batch):
             tried += 1
             r = pred.range[j]
@@ -488,7 +490,7 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
                 continue
             if check_line_of_sight:
                 left_o, right_o = _optic_points(pan, tilt)
-                counts = [_count_occluders(cloud, target[None], o, surface_map.resolution, 0.05)[0]
+                counts = [count_occluders(cloud, target[None], o, surface_map.resolution, 0.05)[0]
                           for o in (left_o, right_o)]
                 if max(counts) >= 2:      # the defaults of line_of_sight_blocked
                     skipped["line_of_sight"] += 1
