@@ -40,7 +40,7 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vsrlib.observer.cues.matching import match_seeded  # noqa: E402
+from vsrlib.observer.cues.matching.seeded import match_seeded  # noqa: E402
 from vsrlib.evaluate.motorcycle import (bad_pixel_rate, coarse_prior_from_truth,  # noqa: E402
                              density, load_motorcycle, sgbm_full_range)
 

@@ -1,4 +1,4 @@
-"""Tests of the seeded stereo matcher (vsrlib.observer.cues.matching) and the Motorcycle
+"""Tests of the seeded stereo matcher (vsrlib.observer.cues.matching.*) and the Motorcycle
 check (vsrlib.evaluate.motorcycle).
 
 Test pairs are synthesised here: a band-limited random texture is taken as
@@ -10,8 +10,11 @@ import cv2
 import numpy as np
 import pytest
 
-from vsrlib.observer.cues.matching import (MatchResult, depth_to_disparity, disparity_to_points,
-                             match_seeded, refine_disparity)
+from vsrlib.observer.cues.matching.refine import refine_disparity
+from vsrlib.observer.cues.matching.result import MatchResult
+from vsrlib.observer.cues.matching.seeded import match_seeded
+from vsrlib.observer.cues.matching.sgm import OUTSIDE, aggregate
+from vsrlib.observer.cues.matching.triangulate import depth_to_disparity, disparity_to_points
 from vsrlib.evaluate.motorcycle import (bad_pixel_rate, coarse_prior_from_truth,
                              compare_on_motorcycle, density)
 
@@ -192,22 +195,20 @@ def reference_sgm(cost, base, active, p1, p2, directions):
 
 @pytest.mark.parametrize("paths", [4, 8])
 def test_aggregation_matches_plain_loop_reference(paths):
-    from vsrlib.observer.cues.matching import _OUTSIDE, _aggregate
-
     rng = np.random.default_rng(11 + paths)
     height, width, n_labels = 9, 13, 5
     base = np.repeat(np.repeat(rng.integers(10, 22, (3, 4)), 3, axis=0), 4, axis=1)[:height, :width]
     active = rng.random((height, width)) > 0.15
     cost = rng.integers(0, 49, (height, width, n_labels))
-    cost[rng.random(cost.shape) < 0.1] = _OUTSIDE  # clipped windows
-    padded = np.full((height, n_labels + 2, width), _OUTSIDE, dtype=np.int16)
+    cost[rng.random(cost.shape) < 0.1] = OUTSIDE  # clipped windows
+    padded = np.full((height, n_labels + 2, width), OUTSIDE, dtype=np.int16)
     padded[:, 1:-1, :] = cost.transpose(0, 2, 1)
-    padded[~active.repeat(n_labels + 2).reshape(height, width, -1).transpose(0, 2, 1)] = _OUTSIDE
-    result = _aggregate(padded, np.where(active, base, 0), active, 7, 40, paths)
+    padded[~active.repeat(n_labels + 2).reshape(height, width, -1).transpose(0, 2, 1)] = OUTSIDE
+    result = aggregate(padded, np.where(active, base, 0), active, 7, 40, paths)
     directions = [(1, 0), (-1, 0), (0, 1), (0, -1)]
     if paths == 8:
         directions += [(1, 1), (1, -1), (-1, 1), (-1, -1)]
-    expected = reference_sgm(np.where(active[..., None], cost, _OUTSIDE), base, active,
+    expected = reference_sgm(np.where(active[..., None], cost, OUTSIDE), base, active,
                              7, 40, directions)
     np.testing.assert_array_equal(result.transpose(0, 2, 1)[active], expected[active])
 
@@ -317,6 +318,10 @@ def test_input_errors():
         match_seeded(image, image, np.full((20, 30), 30.0))
     with pytest.raises(ValueError, match="p1 <= p2"):
         match_seeded(image, image, prior, p1=10.0, p2=5.0)
+    with pytest.raises(ValueError, match=r"uniqueness must be >= 0 and < 1, got 1.0"):
+        match_seeded(image, image, prior, uniqueness=1.0)
+    with pytest.raises(TypeError, match="lr_tolerance must be a number"):
+        match_seeded(image, image, prior, lr_tolerance="1")
 
 
 # --------------------------------------------------------------------------

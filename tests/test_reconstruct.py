@@ -16,11 +16,12 @@ from vsrlib import evaluate
 from vsrlib.observer import loop as rc
 from vsrlib.observer.fixate.fixation import optic_point
 from vsrlib.common.head import HeadState, camera2home
-from vsrlib.observer.cues.matching import disparity_to_points
+from vsrlib.observer.cues.matching.triangulate import disparity_to_points
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import scene_from_dict
-from vsrlib.observer.estimate.stereo import LocalSurface, SeedGrid
+from vsrlib.observer.estimate.seeds import SeedGrid
+from vsrlib.observer.estimate.stereo import LocalSurface
 from vsrlib.observer.map.surface_map import SurfaceMap, patch_from_camera_points
 
 LAB_SEED = 3

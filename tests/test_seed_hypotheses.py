@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from vsrlib.observer.estimate import seed_hypotheses as sh
-from vsrlib.observer.estimate import stereo
+from vsrlib.observer.estimate import seeds
 
 
 def test_cell_and_neighbour_hypotheses_follow_the_grid():
@@ -14,9 +14,9 @@ def test_cell_and_neighbour_hypotheses_follow_the_grid():
     mask[1, 2] = False
     priors = sh.hypothesis_priors(cells, mask, image_shape=(30, 40))
     assert set(priors) == set(sh.HYPOTHESES)
-    # "cell" is the prior of stereo.prior_disparity with the same seeds
-    seeds = stereo.SeedGrid(np.where(mask, 1.0 / cells, np.nan), mask, None, "full_grid")
-    expected, _ = stereo.prior_disparity(seeds, focal_px=1.0, baseline_m=1.0, image_shape=(30, 40))
+    # "cell" is the prior of seeds.prior_disparity with the same seeds
+    grid = seeds.SeedGrid(np.where(mask, 1.0 / cells, np.nan), mask, None, "full_grid")
+    expected, _ = seeds.prior_disparity(grid, focal_px=1.0, baseline_m=1.0, image_shape=(30, 40))
     np.testing.assert_allclose(priors["cell"], expected, equal_nan=True)
     # a neighbour hypothesis carries the neighbouring cell's seed over this cell's pixels
     assert priors["left"][15, 5] != priors["left"][15, 5]            # no cell left of column 0

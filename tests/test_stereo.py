@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.observer.estimate import stereo
+from vsrlib.observer.estimate import seeds, stereo
 from vsrlib.evaluate import stereo as evaluate_stereo
 from vsrlib.evaluate.fixation import calibrate_for_fixation
 from vsrlib.observer.fixate.fixation import fixate
@@ -144,7 +144,7 @@ def test_frontal_seed_recovers_only_the_box_front(lab_fixation, lab_paper, calib
     _, paper, paper_truth = lab_paper
     assert evaluate_stereo.coverage_by_object(paper, world, truth_maps=paper_truth)["barrel"] >= 0.5
     # and reseeding the integrated pair with the frontal plane fails the same way
-    again = stereo.reseed(paper, stereo.frontal_seeds(2.9))
+    again = stereo.reseed(paper, seeds.frontal_seeds(2.9))
     assert again.frames == 0
     again_cov = evaluate_stereo.coverage_by_object(again, world, truth_maps=paper_truth)
     assert again_cov["barrel"] <= 0.10 and again_cov["rear_wall"] <= 0.10
@@ -165,9 +165,9 @@ def test_pipeline_errors(lab_scene, calibration):
         stereo.estimate_local_surface(device, calibration, fixation_point_home=[0.0, 0.0, -2.0])
     with pytest.raises(ValueError, match="projects outside it"):
         stereo.estimate_local_surface(device, calibration, fixation_point_home=[5.0, 0.0, 2.0])
-    with pytest.raises(ValueError, match="finite point"):
+    with pytest.raises(ValueError, match="finite 3-D point"):
         stereo.estimate_local_surface(device, calibration, fixation_point_home=[0.0, math.nan, 2.0])
-    with pytest.raises(ValueError, match="frontal_depth_m must be a positive distance"):
+    with pytest.raises(ValueError, match="frontal_depth_m must be > 0"):
         stereo.estimate_local_surface(device, calibration, mode="frontal", frontal_depth_m=-1.0)
     with pytest.raises(ValueError, match="uniform_disparity_px > 0"):
         stereo.estimate_local_surface(device, calibration, mode="uniform")
@@ -178,17 +178,17 @@ def test_match_pair_errors():
     image = np.full((64, 96), 128, np.uint8)
     pose = np.eye(4)
     with pytest.raises(ValueError, match="same shape"):
-        stereo.match_pair(image, image[:, :90], stereo.frontal_seeds(2.9), zoom_m=0.0175, left_cam2home=pose)
+        stereo.match_pair(image, image[:, :90], seeds.frontal_seeds(2.9), zoom_m=0.0175, left_cam2home=pose)
     with pytest.raises(TypeError, match="seeds must be a SeedGrid"):
         stereo.match_pair(image, image, np.ones((10, 10)), zoom_m=0.0175, left_cam2home=pose)
-    empty = stereo.SeedGrid(np.full((10, 10), np.nan), np.zeros((10, 10), bool), None, "paper")
+    empty = seeds.SeedGrid(np.full((10, 10), np.nan), np.zeros((10, 10), bool), None, "paper")
     with pytest.raises(ValueError, match="mask is empty"):
         stereo.match_pair(image, image, empty, zoom_m=0.0175, left_cam2home=pose)
     # a seed at 0.3 m asks for 1267 px of disparity in a 96 px wide image
     with pytest.raises(ValueError, match="outside the possible disparity range"):
-        stereo.match_pair(image, image, stereo.frontal_seeds(0.3), zoom_m=0.0175, left_cam2home=pose)
+        stereo.match_pair(image, image, seeds.frontal_seeds(0.3), zoom_m=0.0175, left_cam2home=pose)
     with pytest.raises(TypeError, match="LocalSurface"):
-        stereo.reseed("not a surface", stereo.frontal_seeds(2.9))
+        stereo.reseed("not a surface", seeds.frontal_seeds(2.9))
 
 
 def test_evaluation_errors(lab_paper):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from vsrlib.observer.estimate.stereo import (depth_classes, frontal_seeds, full_grid_seeds, grid_cell_of,
-                           largest_uniform_rectangle, paper_seeds, prior_disparity)
+from vsrlib.observer.estimate.seeds import (depth_classes, frontal_seeds, full_grid_seeds, grid_cell_of,
+                                            largest_uniform_rectangle, paper_seeds, prior_disparity)
 
 
 def brute_force_rectangle(classes, cell):
@@ -126,8 +126,10 @@ def test_full_grid_and_frontal_seeds_and_prior():
     front = frontal_seeds(2.9)
     prior, mask = prior_disparity(front, focal_px=1357.6, baseline_m=0.28)
     assert mask.all() and np.allclose(prior, 1357.6 * 0.28 / 2.9)
-    with pytest.raises(ValueError, match="positive distance"):
+    with pytest.raises(ValueError, match="depth_m must be > 0"):
         frontal_seeds(-1.0)
+    with pytest.raises(ValueError, match="grid_shape must be two positive integers"):
+        frontal_seeds(2.9, (0, 10))
 
 
 def test_seeds_outside_the_grid_or_image_are_refused():
@@ -136,11 +138,11 @@ def test_seeds_outside_the_grid_or_image_are_refused():
         paper_seeds(grid, 3.6, (10, 3))
     with pytest.raises(ValueError, match=r"fixation cell \(2, -1\) lies outside"):
         paper_seeds(grid, 3.6, (2, -1))
-    with pytest.raises(ValueError, match="fixation_depth_m must be a positive distance"):
+    with pytest.raises(ValueError, match="fixation_depth_m must be > 0"):
         paper_seeds(grid, float("nan"), (2, 2))
     with pytest.raises(ValueError, match=r"off the 512 x 512 image"):
         grid_cell_of((100.0, 512.0), (10, 10))
-    with pytest.raises(ValueError, match="focal_px and baseline_m must be positive"):
+    with pytest.raises(ValueError, match="focal_px must be > 0"):
         prior_disparity(frontal_seeds(2.9), focal_px=0.0, baseline_m=0.28)
     with pytest.raises(ValueError, match="2-D grid"):
         paper_seeds(np.full(10, 3.6), 3.6, (0, 0))

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from vsrlib.observer.cues.matching import match_seeded
+from vsrlib.observer.cues.matching.seeded import match_seeded
 
 __all__ = [
     "load_motorcycle",
@@ -287,7 +287,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
     ----------
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 5 step 3.
     """
-    from vsrlib.observer.cues.matching import BACKENDS
+    from vsrlib.observer.cues.matching.seeded import BACKENDS
 
     if int(repeats) != repeats or repeats < 1:
         raise ValueError(f"repeats must be an integer >= 1; got {repeats!r}")

@@ -18,7 +18,7 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from vsrlib.observer.estimate.stereo import depth_classes
+from vsrlib.observer.estimate.seeds import depth_classes
 
 __all__ = [
     "plot_focus_grids", "plot_seed_mask", "plot_disparity_map", "plot_patch_3d", "render_patch_pyvista",

@@ -1,6 +1,6 @@
 """Several initial disparity estimates per pixel, chosen by local matching cost.
 
-An extension of the full-grid seeding of :mod:`vsrlib.observer.estimate.stereo` (the paper uses one
+An extension of the full-grid seeding of :mod:`vsrlib.observer.estimate.seeds` (the paper uses one
 estimate per grid cell, Section 6.3). A 10 x 10 focus grid at 17.5 mm gives one depth
 per cell, and a cell's single window misses the surface in two common cases:
 
@@ -29,9 +29,11 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from vsrlib.observer.cues.matching import MatchResult, _census, match_seeded
+from vsrlib.observer.cues.matching.census import smoothed_census
+from vsrlib.observer.cues.matching.result import MatchResult
+from vsrlib.observer.cues.matching.seeded import match_seeded
 
-__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "hypothesis_priors", "local_census_cost",
+__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "check_hypotheses", "hypothesis_priors", "local_census_cost",
            "local_census_costs", "match_hypotheses"]
 
 #: The hypotheses :func:`hypothesis_priors` knows.
@@ -47,7 +49,24 @@ DEFAULT_HYPOTHESES = HYPOTHESES
 _NEIGHBOUR = {"left": (0, -1), "right": (0, 1), "up": (-1, 0), "down": (1, 0)}
 
 
-def _check_hypotheses(hypotheses) -> tuple:
+def check_hypotheses(hypotheses) -> tuple:
+    """Hypothesis names as a tuple, checked.
+
+    Parameters
+    ----------
+    hypotheses : str or sequence of str
+        One name or several, from :data:`HYPOTHESES`.
+
+    Returns
+    -------
+    tuple of str
+        The names in the order given.
+
+    Raises
+    ------
+    ValueError
+        The sequence is empty, a name is unknown or a name repeats.
+    """
     if isinstance(hypotheses, str):
         hypotheses = (hypotheses,)
     hypotheses = tuple(hypotheses)
@@ -103,7 +122,7 @@ def hypothesis_priors(cell_disparity, cell_mask, *, image_shape=(512, 512), hypo
     dict of str -> (H, W) float ndarray, px
         NaN where the hypothesis offers nothing.
     """
-    hypotheses = _check_hypotheses(hypotheses)
+    hypotheses = check_hypotheses(hypotheses)
     cell_disparity = np.asarray(cell_disparity, float)
     cell_mask = np.asarray(cell_mask, bool)
     if cell_disparity.ndim != 2 or cell_mask.shape != cell_disparity.shape:
@@ -142,7 +161,7 @@ def local_census_cost(left, right, disparity, *, block_size=7, box=9, presmooth_
     """Census Hamming cost of a disparity map, averaged over a box, (H, W) float.
 
     ``inf`` where the disparity is NaN or its right pixel ``(r, c - d)`` lies off the
-    image. The same census as :func:`vsrlib.observer.cues.matching.match_seeded` (``block_size``,
+    image. The same census as :func:`vsrlib.observer.cues.matching.seeded.match_seeded` (``block_size``,
     ``presmooth_sigma``), at the rounded disparity.
     """
     return local_census_costs(left, right, (disparity,), block_size=block_size, box=box,
@@ -156,12 +175,9 @@ def local_census_costs(left, right, disparities, *, block_size=7, box=9, presmoo
 
 
 def _census_pair(left, right, block_size, presmooth_sigma):
-    left = np.asarray(left, np.float32)
-    right = np.asarray(right, np.float32)
-    if presmooth_sigma > 0:
-        left = cv2.GaussianBlur(left, (0, 0), presmooth_sigma)
-        right = cv2.GaussianBlur(right, (0, 0), presmooth_sigma)
-    return _census(left, block_size), _census(right, block_size)
+    """Census transforms of both images (float32, smoothed as the matcher does)."""
+    return (smoothed_census(np.asarray(left, np.float32), block_size, presmooth_sigma=presmooth_sigma),
+            smoothed_census(np.asarray(right, np.float32), block_size, presmooth_sigma=presmooth_sigma))
 
 
 def _box_cost(census_left, census_right, disparity, box):
@@ -195,11 +211,11 @@ def match_hypotheses(left, right, priors: dict, *, half_width=6, mask=None, back
     mask : (H, W) bool ndarray, optional
         Where matching is allowed at all (default everywhere).
     backend : str
-        :func:`vsrlib.observer.cues.matching.match_seeded` backend.
+        :func:`vsrlib.observer.cues.matching.seeded.match_seeded` backend.
     box : int, px
         Side of the box over which the census cost of a candidate is averaged.
     **matcher_options
-        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.seeded.match_seeded`.
 
     Returns
     -------

@@ -1,27 +1,12 @@
-"""Seeds for stereo from the focus grid (paper Section 5 step 3 and Section 6.3).
+"""Step 3 on the head: seeded stereo on the parallel pair about the fixation (Section 5, 6.2, 6.3).
 
-After fixation the vergence is reset to zero (the paper's stereo module required
-parallel axes, Section 6.2) and a coarse grid of depth estimates is derived from
-focus. The paper's rule, Section 6.3:
-
-* find the grid cell of the fixation point;
-* find the largest rectangle of grid cells containing it whose focus depth
-  estimates are the same;
-* mask every cell outside it (no stereo correspondences are considered there);
-* replace the cells inside with the more accurate depth from fixation.
-
-:func:`paper_seeds` implements that rule; :func:`full_grid_seeds` is an extension in
-which every confident cell seeds its own window; :func:`frontal_seeds` is the
-frontal-plane estimate of Figure 11. :func:`prior_disparity` turns seeds into the
-per-pixel initial disparity and mask that :func:`vsrlib.observer.cues.matching.match_seeded`
-takes; those work on small grids of numbers and grab no images.
-
-:func:`estimate_local_surface` is the whole of step 3 on the head: vergence to
-zero and the lenses to 17.5 mm (Section 6.2), the focus grids of both images
-(:func:`vsrlib.observer.cues.focus.focus_grid`), the seeds, one parallel pair focused at the
-fixation depth, and :func:`match_pair` (prior, seeded matcher, points in the left
-camera and home frames). :func:`reseed` matches the same pair again with other
-seeds, grabbing nothing (the frontal plane of Figure 11 on the pair of Figure 8).
+:func:`estimate_local_surface` is the whole of step 3: vergence to zero and the lenses
+to 17.5 mm (Section 6.2), the focus grids of both images
+(:func:`vsrlib.observer.cues.focus.focus_grid`), the seeds
+(:mod:`vsrlib.observer.estimate.seeds`), one parallel pair focused at the fixation
+depth, and :func:`match_pair` (prior, seeded matcher, points in the left camera and
+home frames). :func:`reseed` matches the same pair again with other seeds, grabbing
+nothing (the frontal plane of Figure 11 on the pair of Figure 8).
 
 References
 ----------
@@ -35,225 +20,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsrlib.observer.cues import focus
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
-from vsrlib.observer.cues.matching import BACKENDS, disparity_to_points, match_seeded
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
-from vsrlib.observer.estimate.seed_hypotheses import DEFAULT_HYPOTHESES, _check_hypotheses, hypothesis_priors, match_hypotheses
 from vsrlib.common.transforms import invert_transform, transform_points
+from vsrlib.common.validate import check_number, check_point3
+from vsrlib.observer.cues import focus
+from vsrlib.observer.cues.matching.result import check_pair
+from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
+from vsrlib.observer.cues.matching.triangulate import disparity_to_points
+from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_hypotheses, hypothesis_priors,
+                                                       match_hypotheses)
+from vsrlib.observer.estimate.seeds import (SeedGrid, frontal_seeds, full_grid_seeds, grid_cell_of, paper_seeds,
+                                            prior_disparity)
 
-__all__ = [
-    "SeedGrid", "grid_cell_of", "depth_classes", "largest_uniform_rectangle", "paper_seeds", "full_grid_seeds",
-    "frontal_seeds", "prior_disparity", "LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "reseed", "estimate_local_surface",
-]
-
-
-@dataclass
-class SeedGrid:
-    """Initial depth estimates for stereo on an n x m grid of image cells.
-
-    Attributes
-    ----------
-    depth_m : (n, m) float ndarray, m
-        Seed depth of each cell; NaN where masked out.
-    mask : (n, m) bool ndarray
-        True where stereo may look for correspondences.
-    rectangle : tuple of int or None
-        (i0, i1, j0, j1), rows i0..i1-1 and columns j0..j1-1 of the grid, for the
-        paper's rule; None for the other modes.
-    mode : str
-        "paper", "full_grid", "frontal" or "uniform".
-    """
-
-    depth_m: np.ndarray
-    mask: np.ndarray
-    rectangle: tuple | None
-    mode: str
-
-    @property
-    def shape(self) -> tuple:
-        return self.depth_m.shape
+__all__ = ["LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "reseed", "estimate_local_surface"]
 
 
-def _check_grid(name: str, grid) -> np.ndarray:
-    grid = np.asarray(grid, dtype=float)
-    if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
-        raise ValueError(f"{name} must be a 2-D grid (n, m), got shape {grid.shape}")
-    return grid
-
-
-def grid_cell_of(pixel, grid_shape, image_shape=(512, 512)) -> tuple[int, int]:
-    """Grid cell (i, j) containing an image pixel (row, col).
-
-    Cells split the image into ``grid_shape`` equal parts, as the focus grid does.
-
-    Raises
-    ------
-    ValueError
-        The pixel lies off the image.
-    """
-    r, c = float(pixel[0]), float(pixel[1])
-    H, W = image_shape
-    if not (0 <= r < H and 0 <= c < W):
-        raise ValueError(f"pixel (row, col) = ({r}, {c}) lies off the {H} x {W} image")
-    n, m = grid_shape
-    return int(r * n // H), int(c * m // W)
-
-
-def depth_classes(depth_m, *, relative_width: float = 0.05) -> np.ndarray:
-    """Quantise depths into classes of equal relative width (int grid, -1 for NaN).
-
-    Two focus estimates are "the same" (Section 6.3) when they fall in one class.
-    ``relative_width`` is the class width as a fraction of depth; pick it near the
-    focus grid's own depth resolution.
-    """
-    depth = np.asarray(depth_m, float)
-    if not 0 < relative_width < 1:
-        raise ValueError(f"relative_width must be a fraction in (0, 1), got {relative_width!r}")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cls = np.round(np.log(depth) / np.log1p(relative_width))
-    return np.where(np.isfinite(cls) & (depth > 0), cls, -1).astype(np.int64)
-
-
-def largest_uniform_rectangle(classes, cell) -> tuple[int, int, int, int]:
-    """Largest rectangle of cells that contains ``cell`` and all share its class.
-
-    Parameters
-    ----------
-    classes : (n, m) int array_like
-        Depth class of each cell; -1 means no estimate (never part of a rectangle).
-    cell : (int, int)
-        The fixation cell (i, j).
-
-    Returns
-    -------
-    (i0, i1, j0, j1) : tuple of int
-        Rows i0..i1-1 and columns j0..j1-1. Ties in area go to the squarer
-        rectangle, then to the one nearest the top-left, so the result is
-        deterministic.
-
-    Raises
-    ------
-    ValueError
-        ``cell`` lies outside the grid or has no estimate.
-    """
-    classes = np.asarray(classes)
-    if classes.ndim != 2:
-        raise ValueError(f"classes must be a 2-D grid, got shape {classes.shape}")
-    n, m = classes.shape
-    i, j = int(cell[0]), int(cell[1])
-    if not (0 <= i < n and 0 <= j < m):
-        raise ValueError(f"fixation cell {(i, j)} lies outside the {n} x {m} grid")
-    if classes[i, j] < 0:
-        raise ValueError(f"fixation cell {(i, j)} has no depth estimate")
-    same = (classes == classes[i, j]).astype(np.int64)
-    # summed-area table: a rectangle is uniform when its sum equals its area
-    sat = np.zeros((n + 1, m + 1), np.int64)
-    sat[1:, 1:] = same.cumsum(0).cumsum(1)
-    best, best_key = None, None
-    for i0 in range(0, i + 1):
-        for i1 in range(i + 1, n + 1):
-            for j0 in range(0, j + 1):
-                for j1 in range(j + 1, m + 1):
-                    area = (i1 - i0) * (j1 - j0)
-                    total = sat[i1, j1] - sat[i0, j1] - sat[i1, j0] + sat[i0, j0]
-                    if total != area:
-                        continue
-                    key = (-area, abs((i1 - i0) - (j1 - j0)), i0, j0)
-                    if best_key is None or key < best_key:
-                        best, best_key = (i0, i1, j0, j1), key
-    return best
-
-
-def paper_seeds(grid_depth_m, fixation_depth_m: float, fixation_cell, *,
-                relative_width: float = 0.05) -> SeedGrid:
-    """The paper's seeding rule (Section 6.3) on a focus depth grid.
-
-    Parameters
-    ----------
-    grid_depth_m : (n, m) float array_like, m
-        Focus depth estimate of each cell (NaN where focus found no peak).
-    fixation_depth_m : float, m
-        The more accurate depth of the fixation point (from fixation).
-    fixation_cell : (int, int)
-        Grid cell of the fixation point (see :func:`grid_cell_of`).
-    relative_width : float
-        Width of a depth class as a fraction of depth (see :func:`depth_classes`).
-
-    Returns
-    -------
-    SeedGrid
-        Inside the largest same-depth rectangle round the fixation cell, every cell
-        carries ``fixation_depth_m``; every other cell is masked out.
-    """
-    grid = _check_grid("grid_depth_m", grid_depth_m)
-    if not np.isfinite(fixation_depth_m) or fixation_depth_m <= 0:
-        raise ValueError(f"fixation_depth_m must be a positive distance in metres, got {fixation_depth_m!r}")
-    classes = depth_classes(grid, relative_width=relative_width)
-    i0, i1, j0, j1 = largest_uniform_rectangle(classes, fixation_cell)
-    mask = np.zeros(grid.shape, bool)
-    mask[i0:i1, j0:j1] = True
-    depth = np.where(mask, float(fixation_depth_m), np.nan)
-    return SeedGrid(depth, mask, (i0, i1, j0, j1), "paper")
-
-
-def full_grid_seeds(grid_depth_m, confidence, *, min_confidence: float = 0.2,
-                    fixation_depth_m: float | None = None, fixation_cell=None) -> SeedGrid:
-    """Every confident focus cell seeds its own window (an extension of the paper).
-
-    Cells with confidence below ``min_confidence`` or no estimate are masked out;
-    the fixation cell, when given, carries the fixation depth.
-    """
-    grid = _check_grid("grid_depth_m", grid_depth_m)
-    conf = np.asarray(confidence, float)
-    if conf.shape != grid.shape:
-        raise ValueError(f"confidence shape {conf.shape} does not match grid shape {grid.shape}")
-    if not 0 <= min_confidence <= 1:
-        raise ValueError(f"min_confidence must be in 0..1, got {min_confidence!r}")
-    mask = np.isfinite(grid) & (grid > 0) & (conf >= min_confidence)
-    depth = np.where(mask, grid, np.nan)
-    if fixation_cell is not None and fixation_depth_m is not None:
-        i, j = fixation_cell
-        depth[i, j] = fixation_depth_m
-        mask[i, j] = True
-    return SeedGrid(depth, mask, None, "full_grid")
-
-
-def frontal_seeds(depth_m: float, grid_shape=(10, 10)) -> SeedGrid:
-    """A frontal surface at one depth over the whole image (the input of Figure 11)."""
-    if not np.isfinite(depth_m) or depth_m <= 0:
-        raise ValueError(f"depth_m must be a positive distance in metres, got {depth_m!r}")
-    n, m = grid_shape
-    return SeedGrid(np.full((n, m), float(depth_m)), np.ones((n, m), bool), None, "frontal")
-
-
-def prior_disparity(seeds: SeedGrid, *, focal_px: float, baseline_m: float,
-                    image_shape=(512, 512)) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel initial disparity (px) and mask from a seed grid (parallel axes).
-
-    Each cell's seed depth Z becomes the disparity ``focal_px * baseline_m / Z``
-    over the cell's pixels.
-
-    Returns
-    -------
-    prior : (H, W) float ndarray, px
-        NaN where masked out.
-    mask : (H, W) bool ndarray
-    """
-    if focal_px <= 0 or baseline_m <= 0:
-        raise ValueError(f"focal_px and baseline_m must be positive, got {focal_px!r} and {baseline_m!r}")
-    H, W = image_shape
-    n, m = seeds.shape
-    rows = np.arange(H) * n // H
-    cols = np.arange(W) * m // W
-    depth = seeds.depth_m[rows[:, None], cols[None, :]]
-    mask = seeds.mask[rows[:, None], cols[None, :]] & np.isfinite(depth)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        prior = np.where(mask, focal_px * baseline_m / depth, np.nan)
-    return prior, mask
-
-
-# ------------------------------------------------------------ local surface estimation
 @dataclass
 class LocalSurface:
     """A local surface patch from one fixation (Section 5 step 3).
@@ -324,7 +106,7 @@ class LocalSurface:
 MODES = ("paper", "full_grid", "frontal", "uniform")
 
 REFINE_WINDOW_PX = 9
-"""Window (px) of the sub-pixel refinement (:func:`vsrlib.observer.cues.matching.refine_disparity`) that
+"""Window (px) of the sub-pixel refinement (:func:`vsrlib.observer.cues.matching.refine.refine_disparity`) that
 step 3 applies to the matcher's output. On the lab scene (a full-grid view at 17.5 mm, the
 cell hypothesis alone) it takes the mean relative depth error of the merged pixels from
 0.11 % to 0.04 % with the OpenCV backend: a parabola through whole-pixel costs is biased
@@ -341,10 +123,7 @@ def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
 
     The cell is None when the pixel lies off the image.
     """
-
-    P = np.asarray(fixation_point_home, float)
-    if P.shape != (3,) or not np.all(np.isfinite(P)):
-        raise ValueError(f"fixation_point_home must be a finite point (x, y, z) in metres, got {P.tolist()!r}")
+    P = check_point3("fixation_point_home", fixation_point_home)
     P_left = transform_points(invert_transform(left_cam2home), P)
     depth = float(P_left[2])
     if depth <= 0:
@@ -370,9 +149,9 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         Pose of the left camera.
     half_width : int, px
     backend : {"numpy", "opencv"}
-        See :func:`vsrlib.observer.cues.matching.match_seeded`.
+        See :func:`vsrlib.observer.cues.matching.seeded.match_seeded`.
     matcher_options : dict, optional
-        Further keyword options of :func:`vsrlib.observer.cues.matching.match_seeded`; its
+        Further keyword options of :func:`vsrlib.observer.cues.matching.seeded.match_seeded`; its
         ``refine_window`` defaults to :data:`REFINE_WINDOW_PX` here.
     hypotheses : sequence of str
         Initial estimates tried per pixel (:data:`vsrlib.observer.estimate.seed_hypotheses.HYPOTHESES`);
@@ -390,8 +169,12 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     Raises
     ------
     ValueError
-        From :func:`vsrlib.observer.cues.matching.match_seeded`: mismatched images, an empty
-        mask, seeds whose disparities lie outside the image.
+        Images that are not 2-D or differ in shape
+        (:func:`vsrlib.observer.cues.matching.result.check_pair`); from
+        :func:`vsrlib.observer.cues.matching.seeded.match_seeded`: an empty mask, seeds
+        whose disparities lie outside the image.
+    TypeError
+        ``seeds`` is not a SeedGrid.
 
     References
     ----------
@@ -401,11 +184,8 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
 
     if not isinstance(seeds, SeedGrid):
         raise TypeError(f"seeds must be a SeedGrid, got {type(seeds).__name__}")
-    left = np.asarray(left)
-    right = np.asarray(right)
-    if left.shape != right.shape or left.ndim != 2:
-        raise ValueError(f"left and right must be 2-D images of the same shape; got {left.shape} and {right.shape}")
-    hypotheses = _check_hypotheses(hypotheses)
+    left, right = check_pair(left, right)
+    hypotheses = check_hypotheses(hypotheses)
     f_px = focal_length_px(zoom_m)
     prior, mask = prior_disparity(seeds, focal_px=f_px, baseline_m=BASELINE_M, image_shape=left.shape)
     options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
@@ -429,7 +209,7 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     """The same stereo pair matched again with other seeds (no frames grabbed).
 
     This is the comparison of Figure 11: the pair of Figure 7 given a frontal
-    surface instead of the focus and fixation seeds (see :func:`frontal_seeds`).
+    surface instead of the focus and fixation seeds (see :func:`vsrlib.observer.estimate.seeds.frontal_seeds`).
 
     Parameters
     ----------
@@ -442,7 +222,7 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     backend : {"opencv", "numpy"}, optional
         Default: the backend that matched ``local_surface``.
     matcher_options : dict, optional
-        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.seeded.match_seeded`.
     hypotheses : sequence of str, optional
         Initial estimates per pixel (see :func:`match_pair`); default as in
         :func:`estimate_local_surface` for the seeds' mode.
@@ -507,18 +287,18 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     half_width : int, px
         Search half-width about each pixel's prior disparity.
     relative_width : float
-        Depth-class width of the paper rule (see :func:`depth_classes`).
+        Depth-class width of the paper rule (see :func:`vsrlib.observer.estimate.seeds.depth_classes`).
     min_confidence : float
         Focus-peak prominence a cell needs in the "full_grid" mode.
     zoom_m : float, m
         Focal length for stereo (the shortest, 17.5 mm, as in Section 6.3).
     backend : {"opencv", "numpy"}
-        Matcher implementation (:func:`vsrlib.observer.cues.matching.match_seeded`): StereoSGBM per
+        Matcher implementation (:func:`vsrlib.observer.cues.matching.seeded.match_seeded`): StereoSGBM per
         constant-prior rectangle (the default, about ten times faster) or the numpy
         census-SGM reference; both have the evidence test that makes a wrong prior give
         no disparity rather than a wrong one (Figure 11).
     matcher_options : dict, optional
-        Further options of :func:`vsrlib.observer.cues.matching.match_seeded`.
+        Further options of :func:`vsrlib.observer.cues.matching.seeded.match_seeded`.
     hypotheses : sequence of str, optional
         Initial estimates tried per pixel (see :func:`match_pair`). Default:
         :data:`vsrlib.observer.estimate.seed_hypotheses.DEFAULT_HYPOTHESES` in the "full_grid" mode (an extension:
@@ -546,18 +326,9 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
        Section 6.3 (the grid rule, Figures 8 and 11).
     """
 
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if mode == "paper" and fixation_point_home is None:
-        raise ValueError("the paper mode needs fixation_point_home (the fixation point in the home frame, m)")
-    if mode == "frontal" and not (np.isfinite(frontal_depth_m) and frontal_depth_m > 0):
-        raise ValueError(f"frontal_depth_m must be a positive distance in metres, got {frontal_depth_m!r}")
-    if mode == "uniform" and (uniform_disparity_px is None or not np.isfinite(uniform_disparity_px)
-                              or uniform_disparity_px <= 0):
-        raise ValueError(f"the uniform mode needs uniform_disparity_px > 0, got {uniform_disparity_px!r}")
-    hypotheses = _check_hypotheses(_default_hypotheses(mode) if hypotheses is None else hypotheses)
+    _check_mode(mode, backend, fixation_point_home=fixation_point_home, frontal_depth_m=frontal_depth_m,
+                uniform_disparity_px=uniform_disparity_px)
+    hypotheses = check_hypotheses(_default_hypotheses(mode) if hypotheses is None else hypotheses)
     if right_grid is None:
         right_grid = mode == "paper"
     frames0 = device.frames_grabbed
@@ -580,26 +351,61 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         grid_left = focus.focus_grid(device, "left", calibration, grid=grid)
         if right_grid:
             grid_right = focus.focus_grid(device, "right", calibration, grid=grid)
-    if mode == "paper":
-        seeds = paper_seeds(grid_left.depth_m, fixation_depth, fixation_cell, relative_width=relative_width)
-    elif mode == "full_grid":
-        seeds = full_grid_seeds(grid_left.depth_m, grid_left.confidence, min_confidence=min_confidence,
-                                fixation_depth_m=fixation_depth, fixation_cell=fixation_cell)
-    elif mode == "frontal":
-        seeds = frontal_seeds(frontal_depth_m, grid)
-    else:
-        seeds = frontal_seeds(f_px * BASELINE_M / float(uniform_disparity_px), grid)
-        seeds.mode = "uniform"
-
+    uniform_depth_m = f_px * BASELINE_M / float(uniform_disparity_px) if mode == "uniform" else None
+    seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
+                            relative_width=relative_width, min_confidence=min_confidence,
+                            frontal_depth_m=frontal_depth_m, uniform_depth_m=uniform_depth_m)
     # sharp images for stereo: both lenses focused at the fixation depth (or the seeds' median)
-    focus_depth = fixation_depth if fixation_depth is not None else float(np.nanmedian(seeds.depth_m))
-    step = int(np.clip(round(float(calibration.at(state.zoom).step_for(focus_depth))), 0, FOCUS_STEPS))
-    device.move(focus=step)
-    state = device.state
-    left, right = device.grab_pair()
+    left, right, state = _grab_focused_pair(device, calibration,
+                                            fixation_depth if fixation_depth is not None
+                                            else float(np.nanmedian(seeds.depth_m)))
     prior, result, P_left, P_home = match_pair(left, right, seeds, zoom_m=state.zoom, left_cam2home=left_cam2home,
                                                half_width=half_width, backend=backend,
                                                matcher_options=matcher_options, hypotheses=hypotheses)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, left_cam2home, state, device.frames_grabbed - frames0,
                         fixation_depth, result, int(half_width), fixation_pixel)
+
+
+def _check_mode(mode, backend, *, fixation_point_home, frontal_depth_m, uniform_disparity_px):
+    """The seeding mode, the backend and what the mode needs, checked before any frame is grabbed."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if mode == "paper" and fixation_point_home is None:
+        raise ValueError("the paper mode needs fixation_point_home (the fixation point in the home frame, m)")
+    if mode == "frontal":
+        check_number("frontal_depth_m", frontal_depth_m, lo=0, lo_open=True)
+    if mode == "uniform":
+        if uniform_disparity_px is None:
+            raise ValueError("the uniform mode needs uniform_disparity_px > 0 (px), got None")
+        check_number("uniform_disparity_px", uniform_disparity_px, lo=0, lo_open=True)
+
+
+def _seeds_for_mode(mode, grid_left, *, grid, fixation_depth, fixation_cell, relative_width, min_confidence,
+                    frontal_depth_m, uniform_depth_m) -> SeedGrid:
+    """The seeds of one mode: the paper's rectangle, every confident cell, or one frontal plane."""
+    if mode == "paper":
+        return paper_seeds(grid_left.depth_m, fixation_depth, fixation_cell, relative_width=relative_width)
+    if mode == "full_grid":
+        return full_grid_seeds(grid_left.depth_m, grid_left.confidence, min_confidence=min_confidence,
+                               fixation_depth_m=fixation_depth, fixation_cell=fixation_cell)
+    if mode == "frontal":
+        return frontal_seeds(frontal_depth_m, grid)
+    seeds = frontal_seeds(uniform_depth_m, grid)
+    seeds.mode = "uniform"
+    return seeds
+
+
+def _grab_focused_pair(device, calibration, focus_depth_m):
+    """Both lenses focused at ``focus_depth_m`` (m) by the calibration, then one pair grabbed.
+
+    Returns the left and right images and the head state they were grabbed in.
+    """
+    state = device.state
+    step = int(np.clip(round(float(calibration.at(state.zoom).step_for(focus_depth_m))), 0, FOCUS_STEPS))
+    device.move(focus=step)
+    state = device.state
+    left, right = device.grab_pair()
+    return left, right, state
