@@ -21,7 +21,7 @@ def test_check_number_bounds_and_types():
         check_number("gain", 0, lo=0, lo_open=True)
     with pytest.raises(ValueError, match=r"size must be >= 8 and <= 512, got 600"):
         check_number("size", 600, lo=8, hi=512, integer=True)
-    with pytest.raises(ValueError, match=r"gain must be finite, got nan"):
+    with pytest.raises(ValueError, match=r"gain must be a finite number, got nan"):
         check_number("gain", math.nan)
     with pytest.raises(TypeError, match=r"steps must be an integer, got float 2.5"):
         check_number("steps", 2.5, integer=True)
@@ -40,3 +40,8 @@ def test_check_point3_and_grid_shape():
         check_grid_shape("grid", (0, 3))
     with pytest.raises(ValueError, match=r"grid must be \(rows, cols\) of a grid, got 5"):
         check_grid_shape("grid", 5)
+
+
+def test_check_number_says_finite_for_infinity():
+    with pytest.raises(ValueError, match=r"gain must be a finite number > 0, got inf"):
+        check_number("gain", math.inf, lo=0, lo_open=True)

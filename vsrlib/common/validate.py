@@ -28,7 +28,7 @@ def _bounds_text(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
         parts.append(f"> {lo}" if lo_open else f">= {lo}")
     if hi < math.inf:
         parts.append(f"< {hi}" if hi_open else f"<= {hi}")
-    return " and ".join(parts) if parts else "finite"
+    return " and ".join(parts)
 
 
 def check_number(name: str, value, *, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False,
@@ -60,7 +60,10 @@ def check_number(name: str, value, *, lo: float = -math.inf, hi: float = math.in
     v = float(value)
     ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
-        raise ValueError(f"{name} must be {_bounds_text(lo, hi, lo_open, hi_open)}, got {value!r}")
+        allowed = _bounds_text(lo, hi, lo_open, hi_open)
+        if not math.isfinite(v):
+            allowed = " ".join(["a finite number", allowed]).strip()
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
     return int(value) if integer else v
 
 
