@@ -249,7 +249,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
         ``2 * 15 + 1 = 31`` labels fit in the 32 disparities of one
         StereoSGBM call of the opencv backend.
     backends : sequence of {"numpy", "opencv"}
-        Backends of :func:`vsrlib.observer.cues.matching.match_seeded` to run, each a row
+        Backends of :func:`vsrlib.observer.cues.matching.seeded.match_seeded` to run, each a row
         ``"seeded_<backend>"`` ("opencv" is the matcher's default: StereoSGBM
         per constant-prior rectangle with the lattice evidence test).  The
         baseline is :func:`sgbm_full_range` with the same block size and
@@ -268,7 +268,7 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
     sgbm_block_size : int, px
         Block size of the full-range StereoSGBM baseline.
     matcher_options : dict, optional
-        Further keyword options of :func:`vsrlib.observer.cues.matching.match_seeded`
+        Further keyword options of :func:`vsrlib.observer.cues.matching.seeded.match_seeded`
         (default: its defaults, the same as for the lab scene).
 
     Returns
