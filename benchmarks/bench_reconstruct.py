@@ -17,7 +17,7 @@ from pathlib import Path
 
 from vsrlib import evaluate
 from vsrlib.evaluate.fixation import calibrate_for_fixation
-from vsrlib.observer.loop import MODES, reconstruct
+from vsrlib.observer.loop import MODES, SelectionOptions, reconstruct
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import load_scene
 
@@ -46,8 +46,8 @@ def main(argv=None) -> None:
             world = VirtualHead(scene, seed=seed)
             t0 = time.perf_counter()
             step = None if args.step_deg is None else math.radians(args.step_deg)
-            run = reconstruct(world.device, calibration, fixations=args.fixations, mode=mode, step=step,
-                              progress=False)
+            run = reconstruct(world.device, calibration, fixations=args.fixations, mode=mode,
+                              selection=SelectionOptions(step=step), progress=False)
             seconds = time.perf_counter() - t0
             e = evaluate.depth_errors(run.map, world.truth)
             cov = evaluate.coverage(run.map, world.truth)

@@ -7,6 +7,7 @@ right camera is focused); a wall-only scene checks the loop where nothing occlud
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,6 +15,9 @@ import pytest
 
 from vsrlib import evaluate
 from vsrlib.observer import loop as rc
+from vsrlib.observer.estimate import merge_filter as mf
+from vsrlib.observer.select.map_check import map_occlusion_check
+from vsrlib.observer.select.targets import TargetWeights
 from vsrlib.observer.fixate.fixation import optic_point
 from vsrlib.common.head import HeadState, camera2home
 from vsrlib.observer.cues.matching import disparity_to_points
@@ -209,14 +213,14 @@ def test_map_check_finds_the_hidden_wall_point_before_the_right_camera_grabs(lab
     m = _barrel_map(world)
     # aim just left of the barrel, at the barrel's range: the left camera sees the wall behind
     target = np.array([-0.16, 0.0, 2.62])
-    check = rc.map_occlusion_check(device, calibration, m, target, clearance=0.0)
+    check = map_occlusion_check(device, calibration, m, target, clearance=0.0)
     assert check.blocked and check.blocked_side == "right"
     assert set(device.sides) == {"left"}          # decided before the right camera was focused
     assert check.left_range_m > 3.0               # the wall, seen by the left camera
     origin = optic_point(check.state, "right")
     assert evaluate.line_of_sight_blocked(world, origin, check.seen_point_home)
     # an empty map predicts nothing
-    assert not rc.map_occlusion_check(world.device, calibration, SurfaceMap(), target).blocked
+    assert not map_occlusion_check(world.device, calibration, SurfaceMap(), target).blocked
 
 
 # ------------------------------------------------------------------ the stereo filter
@@ -233,30 +237,35 @@ def _synthetic_surface(disparity, valid, prior=None, images=None):
                         left, right, camera2home(state, "left"), state, 0)
 
 
+def _reliable(local_surface, **options):
+    """The merge filter with these options (the rest default)."""
+    return mf.reliable_stereo_points(local_surface, options=mf.MergeFilterOptions(**options))
+
+
 def test_reliable_points_drop_pixels_near_disparity_jumps_and_holes():
     d = np.full((60, 80), 120.0)
     d[:, 40:] = 150.0                              # a depth edge at column 40
     valid = np.ones(d.shape, bool)
     valid[10:14, 10:14] = False                    # a hole
     s = _synthetic_surface(d, valid)
-    keep, conf = rc.reliable_stereo_points(s, edge_margin_px=3, disparity_jump_px=1.5, max_hole_px=0)
+    keep, conf = _reliable(s, edge_margin_px=3, disparity_jump_px=1.5, max_hole_px=0)
     assert not keep[:, 36:44].any() and keep[:, 20:30][30:].all()
     assert not keep[9:15, 9:15].any() and not keep[11, 7] and keep[11, 6] and keep[30, 5]
     # by default a hole inside one flat surface is a pinhole: only the hole itself goes
-    keep_default, _ = rc.reliable_stereo_points(s, edge_margin_px=3)
+    keep_default, _ = _reliable(s, edge_margin_px=3)
     assert keep_default[11, 9] and keep_default[11, 14] and not keep_default[11, 11]
     assert np.all((conf >= 0) & (conf <= 1)) and np.all(conf[~keep] == 0)
     # a smooth slope below the jump threshold is kept (a slanted surface, e.g. the table top)
     slope = np.tile(100.0 + 0.9 * np.arange(60)[:, None], (1, 80))
-    keep_slope, _ = rc.reliable_stereo_points(_synthetic_surface(slope, np.ones(slope.shape, bool)),
-                                              edge_margin_px=3, disparity_jump_px=1.5)
+    keep_slope, _ = _reliable(_synthetic_surface(slope, np.ones(slope.shape, bool)),
+                              edge_margin_px=3, disparity_jump_px=1.5)
     assert keep_slope[3:-3, 3:-3].all()
-    keep_all, _ = rc.reliable_stereo_points(s, edge_margin_px=0)
+    keep_all, _ = _reliable(s, edge_margin_px=0)
     np.testing.assert_array_equal(keep_all, valid)
-    with pytest.raises(ValueError, match="edge_margin_px must be an integer in 0..100"):
-        rc.reliable_stereo_points(s, edge_margin_px=-1)
+    with pytest.raises(ValueError, match="edge_margin_px must be >= 0 and <= 100"):
+        _reliable(s, edge_margin_px=-1)
     with pytest.raises(TypeError, match="local_surface must be a vsrlib.observer.estimate.stereo.LocalSurface"):
-        rc.reliable_stereo_points(d)
+        mf.reliable_stereo_points(d)
 
 
 def test_reliable_points_keep_a_steep_noisy_slope_with_pinholes():
@@ -267,16 +276,16 @@ def test_reliable_points_keep_a_steep_noisy_slope_with_pinholes():
     for r, c in rng.integers(8, 72, size=(60, 2)):                                    # scattered pinholes
         valid[r:r + 2, c:c + 2] = False
     s = _synthetic_surface(np.where(valid, slope, np.nan), valid)
-    keep, _ = rc.reliable_stereo_points(s, max_local_cost_ratio=None)
+    keep, _ = _reliable(s, max_local_cost_ratio=None)
     inner = (slice(8, -8), slice(8, -8))
     assert keep[inner].sum() >= 0.95 * valid[inner].sum()
     # with every hole an edge, the 6 px margins round them erase most of the surface
-    strict, _ = rc.reliable_stereo_points(s, max_hole_px=0, max_local_cost_ratio=None)
+    strict, _ = _reliable(s, max_hole_px=0, max_local_cost_ratio=None)
     assert strict[inner].sum() < 0.4 * valid[inner].sum()
     # a jump onto another surface is still an edge, however steep the slope
     stepped = np.where(np.arange(90)[None, :] < 45, slope, slope + 20.0)
-    keep_step, _ = rc.reliable_stereo_points(_synthetic_surface(stepped, np.ones(slope.shape, bool)),
-                                             max_local_cost_ratio=None)
+    keep_step, _ = _reliable(_synthetic_surface(stepped, np.ones(slope.shape, bool)),
+                             max_local_cost_ratio=None)
     assert not keep_step[:, 39:51].any() and keep_step[20:60, 10:30].all()
 
 
@@ -287,12 +296,12 @@ def test_a_hole_between_two_surfaces_is_not_a_pinhole():
     hole[28:32, 38:42] = True                                 # a 16 px hole across a depth edge
     valid = ~hole
     s = _synthetic_surface(np.where(valid, d, np.nan), valid)
-    keep, _ = rc.reliable_stereo_points(s, edge_margin_px=3, max_local_cost_ratio=None)
+    keep, _ = _reliable(s, edge_margin_px=3, max_local_cost_ratio=None)
     assert not keep[28:32, 35:45].any() and keep[28:32, 30].all()   # the margin round the hole applies
     # the same hole inside one plane is a pinhole: nothing round it is dropped
     flat = np.where(valid, 120.0, np.nan)
-    keep_flat, _ = rc.reliable_stereo_points(_synthetic_surface(flat, valid), edge_margin_px=3,
-                                             max_local_cost_ratio=None)
+    keep_flat, _ = _reliable(_synthetic_surface(flat, valid), edge_margin_px=3,
+                             max_local_cost_ratio=None)
     np.testing.assert_array_equal(keep_flat[5:-5, 5:-5], valid[5:-5, 5:-5])
 
 
@@ -301,17 +310,17 @@ def test_wide_margin_along_rows_next_to_a_region_searched_in_vain():
     valid = np.ones(d.shape, bool)
     valid[:, 80:] = False                         # searched (prior everywhere) but no disparity
     s = _synthetic_surface(np.where(valid, d, np.nan), valid, prior=np.full(d.shape, 140.0))
-    keep, _ = rc.reliable_stereo_points(s, edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
+    keep, _ = _reliable(s, edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
     assert not keep[:, 80 - 14:80].any() and keep[20:60, 50:80 - 15].all()
     # not searched there (no prior): the ordinary 6 px margin
     prior = np.where(valid, 140.0, np.nan)
-    keep_plain, _ = rc.reliable_stereo_points(_synthetic_surface(np.where(valid, d, np.nan), valid, prior=prior),
-                                              edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
+    keep_plain, _ = _reliable(_synthetic_surface(np.where(valid, d, np.nan), valid, prior=prior),
+                              edge_margin_px=6, failed_margin_px=14, max_local_cost_ratio=None)
     assert keep_plain[20:60, 80 - 13:80 - 7].all() and not keep_plain[:, 80 - 6:80].any()
-    with pytest.raises(ValueError, match="failed_margin_px must be an integer"):
-        rc.reliable_stereo_points(s, failed_margin_px=-1)
-    with pytest.raises(ValueError, match="max_local_cost_ratio must be a number > 0"):
-        rc.reliable_stereo_points(s, max_local_cost_ratio=0.0)
+    with pytest.raises(ValueError, match="failed_margin_px must be >= 0 and <= 100"):
+        _reliable(s, failed_margin_px=-1)
+    with pytest.raises(ValueError, match="max_local_cost_ratio must be > 0"):
+        _reliable(s, max_local_cost_ratio=0.0)
 
 
 def test_local_cost_test_drops_a_surface_matched_at_the_wrong_disparity():
@@ -327,11 +336,11 @@ def test_local_cost_test_drops_a_surface_matched_at_the_wrong_disparity():
     right_d = _synthetic_surface(np.full(shape, float(true_d)), valid, images=(left, right))
     wrong_d = _synthetic_surface(np.full(shape, float(true_d + 12)), valid, images=(left, right))
     inner = (slice(10, -10), slice(60, -10))
-    keep_right, _ = rc.reliable_stereo_points(right_d)
-    keep_wrong, _ = rc.reliable_stereo_points(wrong_d)
+    keep_right, _ = _reliable(right_d)
+    keep_wrong, _ = _reliable(wrong_d)
     assert keep_right[inner].mean() > 0.95
     assert keep_wrong[inner].mean() < 0.05
-    keep_off, _ = rc.reliable_stereo_points(wrong_d, max_local_cost_ratio=None)
+    keep_off, _ = _reliable(wrong_d, max_local_cost_ratio=None)
     assert keep_off[inner].all()
 
 
@@ -340,9 +349,9 @@ def test_searched_cells_are_those_matched_in_vain():
     valid = np.zeros(d.shape, bool)
     valid[:, 130:] = True          # columns 106..129 were searched (window inside the right image) in vain
     s = _synthetic_surface(d, valid)
-    keep, _ = rc.reliable_stereo_points(s, edge_margin_px=0)
+    keep, _ = _reliable(s, edge_margin_px=0)
     m = SurfaceMap()
-    searched = rc.searched_without_estimate(s, keep, m, half_width=6)
+    searched = mf.searched_without_estimate(s, keep, m, half_width=6)
     assert searched.any()
     # the searched-in-vain directions lie left of the kept ones, never on them
     patch = patch_from_camera_points(s.P_left, keep.astype(float), s.left_cam2home, camera2home(s.state, "right"),
@@ -367,26 +376,54 @@ def test_field_mapped_fraction():
 def test_reconstruct_rejects_bad_options_before_moving(lab_scene, calibration):
     world = VirtualHead(lab_scene, seed=0)
     dev = world.device
-    cases = [({"fixations": 0}, ValueError, "fixations must be an integer in 1..1000"),
+    cases = [({"fixations": 0}, ValueError, "fixations must be >= 1 and <= 1000"),
              ({"fixations": 2.5}, TypeError, "fixations must be an integer"),
              ({"mode": "frontal"}, ValueError, r"mode must be one of \('paper', 'full_grid'\)"),
-             ({"k1": 0, "k2": 0, "k3": 0}, ValueError, "k1, k2 and k3 are all zero"),
-             ({"k1": -1}, ValueError, "k1 must be a number >= 0"),
-             ({"step": 0.0}, ValueError, "step must be a number > 0"),
-             ({"k4": -1}, ValueError, "k4 must be a number >= 0"),
-             ({"min_new_cells": -5}, ValueError, "min_new_cells must be an integer"),
-             ({"unproductive_radius": -0.1}, ValueError, "unproductive_radius must be a number >= 0"),
-             ({"unmapped_per": "cells"}, ValueError, "unmapped_per must be 'field' or 'view'"),
-             ({"max_hole_px": -1}, ValueError, "max_hole_px must be an integer"),
-             ({"max_fixation_retries": -1}, ValueError, "max_fixation_retries must be an integer"),
-             ({"failed_margin_px": 1.5}, TypeError, "failed_margin_px must be an integer"),
              ({"field": (-30, 30, -10, 10)}, ValueError, "angles are in radians"),
              ({"start": "centre"}, ValueError, "start must be 'left_centre' or a 3-D point"),
              ({"stereo_options": {"mode": "paper"}}, ValueError, "stereo_options must not set 'mode'"),
-             ({"surface_map": "map"}, TypeError, "surface_map must be a SurfaceMap")]
+             ({"surface_map": "map"}, TypeError, "surface_map must be a SurfaceMap"),
+             ({"weights": {"k1": 1.0}}, TypeError,
+              "weights must be a vsrlib.observer.select.targets.TargetWeights or None, got dict"),
+             ({"selection": 0.1}, TypeError, "selection must be a vsrlib.observer.loop.SelectionOptions or None"),
+             ({"merge_filter": {"max_hole_px": 1}}, TypeError,
+              "merge_filter must be a vsrlib.observer.estimate.merge_filter.MergeFilterOptions or None")]
     for kwargs, error, match in cases:
         with pytest.raises(error, match=match):
             rc.reconstruct(dev, calibration, progress=False, **kwargs)
     with pytest.raises(TypeError, match="calibration must be a vsrlib.observer.cues.calibration.LensCalibration"):
         rc.reconstruct(dev, "calibration.json", progress=False)
     assert dev.frames_grabbed == 0 and dev.state == HeadState()
+
+
+def test_option_dataclasses_check_their_values_when_made():
+    cases = [(TargetWeights, {"k1": 0, "k2": 0, "k3": 0}, ValueError, "k1, k2 and k3 are all zero"),
+             (TargetWeights, {"k1": -1}, ValueError, "k1 must be >= 0"),
+             (TargetWeights, {"k4": -1}, ValueError, "k4 must be >= 0"),
+             (rc.SelectionOptions, {"step": 0.0}, ValueError, "step must be > 0"),
+             (rc.SelectionOptions, {"min_new_cells": -5}, ValueError, "min_new_cells must be >= 0"),
+             (rc.SelectionOptions, {"unproductive_radius": -0.1}, ValueError, "unproductive_radius must be >= 0"),
+             (rc.SelectionOptions, {"unmapped_per": "cells"}, ValueError, "unmapped_per must be 'field' or 'view'"),
+             (rc.SelectionOptions, {"max_fixation_retries": -1}, ValueError, "max_fixation_retries must be >= 0"),
+             (rc.SelectionOptions, {"complete_fraction": 0.0}, ValueError, "complete_fraction must be > 0"),
+             (mf.MergeFilterOptions, {"max_hole_px": -1}, ValueError, "max_hole_px must be >= 0"),
+             (mf.MergeFilterOptions, {"failed_margin_px": 1.5}, TypeError, "failed_margin_px must be an integer")]
+    for kind, kwargs, error, match in cases:
+        with pytest.raises(error, match=match):
+            kind(**kwargs)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        TargetWeights().k1 = 2.0
+
+
+def test_selection_defaults_resolve_by_mode():
+    for mode in rc.MODES:
+        resolved = rc.SelectionOptions().for_mode(mode)
+        assert resolved.step == rc.DEFAULT_STEPS_RAD[mode]
+        assert resolved.unmapped_per == rc.DEFAULT_UNMAPPED_PER[mode]
+        assert resolved.unproductive_radius == rc.DEFAULT_UNPRODUCTIVE_RADIUS_RAD
+        # what is given is kept
+        given = rc.SelectionOptions(step=0.05, unmapped_per="field").for_mode(mode)
+        assert (given.step, given.unmapped_per) == (0.05, "field")
+    assert rc.DEFAULT_STEPS_RAD["paper"] != rc.DEFAULT_STEPS_RAD["full_grid"]
+    with pytest.raises(ValueError, match="mode must be one of"):
+        rc.SelectionOptions().for_mode("frontal")

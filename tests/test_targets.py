@@ -181,9 +181,9 @@ def test_nothing_left_to_map():
 def test_bad_input_is_refused():
     m = two_candidate_map()
     P = direction(0, 0, 3.0)
-    with pytest.raises(ValueError, match="k1 must be a finite weight >= 0"):
+    with pytest.raises(ValueError, match="k1 must be >= 0"):
         tg.select_target(m, P, P, k1=-1.0)
-    with pytest.raises(ValueError, match="k3 must be a finite weight >= 0"):
+    with pytest.raises(ValueError, match="k3 must be >= 0"):
         tg.select_target(m, P, P, k3=math.nan)
     with pytest.raises(ValueError, match="all zero"):
         tg.select_target(m, P, P, k1=0, k2=0, k3=0)
@@ -253,7 +253,7 @@ def test_criterion_8_term_moves_the_choice_towards_the_unknown_field():
     check_terms(wide, P, P)                               # the paper's f is still reported as such
     assert wide.term_unmapped == pytest.approx(5.0 * (1.0 - wide.unmapped_fraction))
     assert wide.score == pytest.approx(wide.f + wide.term_unmapped)
-    with pytest.raises(ValueError, match="k4 must be a finite weight >= 0"):
+    with pytest.raises(ValueError, match="k4 must be >= 0"):
         tg.select_target(m, P, P, k4=-1.0)
 
 

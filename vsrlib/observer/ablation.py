@@ -45,7 +45,7 @@ are its own -- and builds its own map from one cue only:
 ``stereo_frontal``
     At each stereo head state, the same seeded stereo module and the same merge filter
     as the integrated system (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface` in the
-    ``'frontal'`` mode, :func:`vsrlib.observer.loop.patch_from_local_surface`), seeded with
+    ``'frontal'`` mode, :func:`vsrlib.observer.estimate.merge_filter.patch_from_local_surface`), seeded with
     the frontal plane at 2.9 m of Figure 11 over the whole image; the lenses are focused
     at 2.9 m (nothing else is known).
 ``stereo_uniform``
@@ -82,7 +82,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -91,8 +91,8 @@ from vsrlib.observer.cues import focus as focusmod
 from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, HeadState, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
-from vsrlib.observer.loop import (MERGE_FILTER_DEFAULTS, Reconstruction, merge_filter_options, patch_from_local_surface,
-                          reconstruct)
+from vsrlib.observer.loop import Reconstruction, reconstruct
+from vsrlib.observer.estimate.merge_filter import MergeFilterOptions, patch_from_local_surface
 from vsrlib.observer.estimate.stereo import estimate_local_surface
 from vsrlib.observer.map.surface_map import SurfaceMap, SurfacePatch, patch_from_camera_points
 
@@ -508,7 +508,8 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
 
 def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seeding: str = "frontal",
                      frontal_depth_m: float = 2.9, uniform_disparity_px: float | None = None, half_width: int = 6,
-                     merge_filter: dict | None = None, surface_map: SurfaceMap | None = None) -> MethodRun:
+                     merge_filter: MergeFilterOptions | None = None,
+                     surface_map: SurfaceMap | None = None) -> MethodRun:
     """Stereo alone over a scan: one constant seed over the whole image at each head state.
 
     At each step's stereo head state the same seeded stereo module as the integrated
@@ -517,7 +518,7 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
     disparity ``uniform_disparity_px`` (``seeding='uniform'``) everywhere; no focus grid
     and no fixation point are given, so the lenses are focused at the seed depth. The
     output is filtered and merged as the integrated system's is
-    (:func:`vsrlib.observer.loop.patch_from_local_surface`).
+    (:func:`vsrlib.observer.estimate.merge_filter.patch_from_local_surface`).
 
     Parameters
     ----------
@@ -535,9 +536,9 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
         first; see the module docstring).
     half_width : int, px
         Search half-width about the seed (the integrated system's, 6 px).
-    merge_filter : dict, optional
-        Options of the merge filter (:func:`vsrlib.observer.loop.reliable_stereo_points`);
-        default :data:`vsrlib.observer.loop.MERGE_FILTER_DEFAULTS`, the integrated system's.
+    merge_filter : MergeFilterOptions, optional
+        Options of the merge filter (:func:`vsrlib.observer.estimate.merge_filter.reliable_stereo_points`);
+        default ``MergeFilterOptions()``, the integrated system's.
     surface_map : SurfaceMap, optional
         A map whose grid to copy.
 
@@ -557,7 +558,11 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
     if seeding not in ("frontal", "uniform"):
         raise ValueError(f"seeding must be 'frontal' or 'uniform', got {seeding!r}")
     frontal_depth_m = _positive("frontal_depth_m", frontal_depth_m)
-    merge_filter = merge_filter_options(**dict(merge_filter or {}))
+    if merge_filter is None:
+        merge_filter = MergeFilterOptions()
+    elif not isinstance(merge_filter, MergeFilterOptions):
+        raise TypeError(f"merge_filter must be a vsrlib.observer.estimate.merge_filter.MergeFilterOptions or None, "
+                        f"got {type(merge_filter).__name__}")
     if seeding == "uniform":
         if uniform_disparity_px is None:
             z1 = scan.first_fixation_depth_m
@@ -576,13 +581,13 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
                                          uniform_disparity_px=uniform_disparity_px, half_width=half_width,
                                          zoom_m=step.stereo_state.zoom)
         surfaces.append(surface)
-        patch, n = patch_from_local_surface(surface, fixation=step.fixation, **merge_filter)
+        patch, n = patch_from_local_surface(surface, fixation=step.fixation, options=merge_filter)
         if patch is None:
             continue
         out.add_patch(patch)
         points += n
         patches += 1
-    parameters = {"seeding": seeding, "half_width_px": int(half_width), **merge_filter}
+    parameters = {"seeding": seeding, "half_width_px": int(half_width), **asdict(merge_filter)}
     if seeding == "frontal":
         parameters["frontal_depth_m"] = frontal_depth_m
     else:
@@ -685,7 +690,9 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
         The guess of 'stereo_uniform' (default: the disparity of the first fixation's
         depth, see :func:`scan_stereo_only`).
     reconstruct_options : dict, optional
-        Further options of :func:`vsrlib.observer.loop.reconstruct` for both integrated runs.
+        Further options of :func:`vsrlib.observer.loop.reconstruct` for both integrated runs
+        (e.g. ``weights``, ``selection``, ``merge_filter``; the single-cue stereo runs use
+        the same ``merge_filter``).
     progress : bool
         Print one line per method (on stderr).
 
@@ -706,7 +713,7 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
     stereo_options = options.get("stereo_options") or {}
     half_width = int(stereo_options.get("half_width", 6))
     # the single-cue stereo runs filter as the integrated ones do
-    merge_filter = {key: options[key] for key in MERGE_FILTER_DEFAULTS if key in options}
+    merge_filter = options.get("merge_filter")
 
     def say(name, run):
         if progress:

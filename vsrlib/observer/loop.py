@@ -7,35 +7,45 @@ This is the paper's algorithm box (Section 5) run end to end on the head:
       2. Fixate
       3. Perform local surface estimation (focus grid, seeded stereo, merge)
 
-and the run of Section 6.3 in that order:
+and the run of Section 6.3 in that order. :func:`reconstruct` is that loop; each step is
+a function of its own, and what the loop carries from one fixation to the next (the map,
+Pi and P0, the directions tried, the last stereo pair) is one :class:`ScanState`:
 
-* **Fixation 1** is the paper's start: from the initial pose (pan 0, parallel axes) the
-  left camera ranges its centre point by focus, the head aims at it, the right
-  camera's focus disagrees with the vergence (the barrel blocks its view: an
-  occlusion *found by focus*), and the nearer point is fixated
-  (:func:`vsrlib.observer.fixate.fixation.fixate` with ``'left_centre'``). The lenses return to
-  17.5 mm, the vergence is reset to zero and the seeded stereo of
-  :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` gives the first patch, which is merged
-  into the composite map (:class:`vsrlib.observer.map.surface_map.SurfaceMap`).
-* **Every later fixation** starts from the map. The occlusion regions of Figure 3 are
-  predicted by projecting the map onto both image planes of the last stereo pair
-  (:func:`vsrlib.observer.map.surface_map.predict_occlusion`), and the target is the minimum of
+* **Fixation 1** (:func:`first_target`) is the paper's start: from the initial pose (pan
+  0, parallel axes) the left camera ranges its centre point by focus, the head aims at
+  it, the right camera's focus disagrees with the vergence (the barrel blocks its view:
+  an occlusion *found by focus*), and the nearer point is fixated
+  (:func:`vsrlib.observer.fixate.fixation.fixate` with ``'left_centre'``). The lenses
+  return to 17.5 mm, the vergence is reset to zero and the seeded stereo of
+  :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` gives the first patch,
+  which is merged into the composite map (:class:`vsrlib.observer.map.surface_map.SurfaceMap`).
+* **Step 1, every later fixation** (:func:`select_step`) starts from the map. The
+  occlusion regions of Figure 3 are predicted by projecting the map onto both image
+  planes of the last stereo pair (:func:`vsrlib.observer.map.surface_map.predict_occlusion`,
+  :func:`directions_to_avoid`), and the target is the minimum of
   f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) on the map's border, stepped about
-  1 deg past it with an extrapolated range (:func:`vsrlib.observer.select.targets.select_target`).
-  The head aims at the target at 105 mm and the *left* camera ranges its centre by
-  focus; before the right camera is focused the point found is compared with the
-  map (:func:`map_occlusion_check`, built on
-  :func:`vsrlib.observer.map.surface_map.line_of_sight_blocked`): if the map hides it from the
-  right camera (or hides its horizontal neighbourhood, half a focus-grid cell either
+  1 deg past it with an extrapolated range (:func:`vsrlib.observer.select.targets.select_target`,
+  weights :class:`~vsrlib.observer.select.targets.TargetWeights`). The head aims at the
+  target at 105 mm and the *left* camera ranges its centre by focus; before the right
+  camera is focused the point found is compared with the map
+  (:func:`vsrlib.observer.select.map_check.map_occlusion_check`): if the map hides it from
+  the right camera (or hides its horizontal neighbourhood, half a focus-grid cell either
   side, from either camera), an occlusion *found by the map* is recorded, and the system
   "rotates again" -- the target is chosen again with that direction excluded and a
-  larger step past the border (Section 6.3: "the system compares this scene location
-  with its internal surface map, and detects the occlusion before focusing the right
-  camera. The system rotates again to the left"). Otherwise the point the left
-  camera found is fixated, the local surface estimated and merged.
-* The loop ends after ``fixations`` fixations (a failed fixation is logged with its
-  reason and counts as one), when the field of interest is mapped, or when no target
-  remains.
+  larger step past the border (:func:`choose_visible_target`; Section 6.3: "the system
+  compares this scene location with its internal surface map, and detects the occlusion
+  before focusing the right camera. The system rotates again to the left").
+* **Step 2** (:func:`fixate_step`): the point the left camera found is fixated.
+* **Step 3** (:func:`estimate_and_merge`): the local surface is estimated, filtered and
+  merged.
+* **Stop rules**: the loop ends after ``fixations`` fixations (a failed fixation is
+  logged with its reason and counts as one), when the field of interest is mapped, or
+  when no target remains; a first fixation that fails ends it too.
+
+The options are frozen dataclasses, checked when made: the weights of f
+(:class:`~vsrlib.observer.select.targets.TargetWeights`), the rules of step 1
+(:class:`SelectionOptions`) and the merge filter of step 3
+(:class:`~vsrlib.observer.estimate.merge_filter.MergeFilterOptions`).
 
 Filtering the stereo output before merging
 ------------------------------------------
@@ -45,7 +55,8 @@ place barrel depths on wall directions. Before merging, a pixel is dropped when 
 lies within ``edge_margin_px`` (6) of a region without disparity (holes of up to
 ``max_hole_px``, 64 pixels, whose rim fits one plane do not count) or of a disparity jump: a
 step between 4-neighbours that departs by more than ``disparity_jump_px`` (3 px) from
-the median step along its line (:func:`reliable_stereo_points`). A slanted surface is
+the median step along its line
+(:func:`vsrlib.observer.estimate.merge_filter.reliable_stereo_points`). A slanted surface is
 kept however steep (the table top changes by 0.9 px of disparity per row at 17.5 mm,
 and its foreshortened texture leaves scattered holes and +-1 px noise), a step onto
 another surface is not. The rule uses the disparity map alone. Each kept point's
@@ -56,7 +67,7 @@ Keeping the scan productive
 ---------------------------
 Four rules make the map grow outward as Section 6.3 describes ("The algorithm proceeds
 in this fashion, incrementally building up the global surface map"), none tied to a
-scene:
+scene (:func:`leave_tried_directions` and the options of :class:`SelectionOptions`):
 
 * **Unproductive fixations.** A fixation that adds fewer than ``min_new_cells`` new
   cells (or fails) shows that the border there does not extend from this viewpoint
@@ -83,10 +94,10 @@ scene:
 Directions already searched
 ---------------------------
 A target is never chosen where stereo has already searched without a reliable result
-(:func:`searched_without_estimate`): the table top, seen at grazing incidence, and the
-mixed focus-grid cells round the barrel stay unmatched from any nearby viewpoint, and
-re-fixating them would waste fixations. Nor is a direction chosen twice (targets and
-fixation points are excluded within ``exclude_radius``).
+(:func:`vsrlib.observer.estimate.merge_filter.searched_without_estimate`): the table top,
+seen at grazing incidence, and the mixed focus-grid cells round the barrel stay unmatched
+from any nearby viewpoint, and re-fixating them would waste fixations. Nor is a direction
+chosen twice (targets and fixation points are excluded within ``exclude_radius``).
 
 References
 ----------
@@ -100,33 +111,36 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import ndimage
 
-from vsrlib.observer.fixate import fixation as fixmod
-from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import MotorLimitError, camera2home
-from vsrlib.observer.estimate.stereo import LocalSurface, estimate_local_surface
-from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
+from vsrlib.common.validate import check_number
+from vsrlib.observer.cues.calibration import LensCalibration
+from vsrlib.observer.estimate.merge_filter import (MergeFilterOptions, reliable_stereo_points,
+                                                   searched_without_estimate, surface_patch)
+from vsrlib.observer.estimate.stereo import estimate_local_surface
+from vsrlib.observer.fixate import fixation as fixmod
 from vsrlib.observer.map.surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
-                          line_of_sight_blocked, patch_from_camera_points, predict_occlusion)
-from vsrlib.observer.select.targets import (DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_STEP_RAD,
-                      WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, select_target)
+                                             predict_occlusion)
+from vsrlib.observer.select.map_check import map_occlusion_check
+from vsrlib.observer.select.targets import (DEFAULT_STEP_RAD, WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, TargetWeights,
+                                            select_target)
 
 __all__ = [
-    "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_K4", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
-    "LOG_COLUMNS", "OCCLUSION_COLUMNS", "MapCheck", "Reconstruction", "MERGE_FILTER_DEFAULTS",
-    "merge_filter_options", "reliable_stereo_points",
-    "patch_from_local_surface", "searched_without_estimate", "map_occlusion_check", "field_mapped_fraction",
-    "reconstruct",
+    "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
+    "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
+    "ScanState", "FixationStep", "field_mapped_fraction",
+    "first_target", "directions_to_avoid", "choose_visible_target", "select_step", "fixate_step",
+    "estimate_and_merge", "leave_tried_directions", "reconstruct",
 ]
 
 MODES = ("paper", "full_grid")
-"""Seeding modes of the local surface estimation (see :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`)."""
+"""Seeding modes of the local surface estimation
+(see :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`)."""
 
 DEFAULT_STEPS_RAD = {"paper": DEFAULT_STEP_RAD, "full_grid": WIDE_VIEW_HALF_WIDTH_RAD}
 """Default step past the border by mode (rad): the paper's 1 deg (Section 6.3) for its
@@ -141,11 +155,6 @@ unknown field a view would uncover ('view'): a view hanging half below the field
 for half, and the views tile the field's height. The paper mode keeps 'field' (its
 narrow patches grow from the border whatever the view holds)."""
 
-DEFAULT_K4 = 2.0
-"""Default weight (dimensionless) of the criterion-8 term k4 (1 - U) added to f for
-ranking (:func:`vsrlib.observer.select.targets.select_target`): a view with 10 % more unknown in-field
-directions is worth 0.2 m of range (or 11 deg of angle from the first fixation point),
-so the range term still orders near surfaces first among views of similar promise."""
 DEFAULT_MIN_NEW_CELLS = 1000
 """A fixation that adds fewer new map cells than this is *unproductive* (cells of 0.1 deg:
 1000 cells are 10 square degrees, about 2 % of the view at 17.5 mm; the paper mode's first
@@ -184,473 +193,98 @@ OCCLUSION_COLUMNS = (
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
-# ----------------------------------------------------------------------------- checks
-def _int_option(name: str, value, *, minimum: int, maximum: int = 10_000) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
-    if not minimum <= int(value) <= maximum:
-        raise ValueError(f"{name} must be an integer in {minimum}..{maximum}, got {value!r}")
-    return int(value)
+MAX_STEP_RAD = math.radians(20.0)
+"""Largest step past the border (rad, 20 deg), the most :func:`select_target` accepts."""
 
 
-def _float_option(name: str, value, *, lo: float = 0.0, hi: float = math.inf, lo_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    value = float(value)
-    ok = (value > lo if lo_open else value >= lo) and value <= hi and math.isfinite(value)
-    if not ok:
-        raise ValueError(f"{name} must be a number {'>' if lo_open else '>='} {lo} and <= {hi}, got {value!r}")
-    return value
+@dataclass(frozen=True)
+class SelectionOptions:
+    """The rules of step 1 (choosing, checking and replacing targets) and the loop's stop rule.
 
-
-def _options(name: str, value) -> dict:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise TypeError(f"{name} must be a dict of keyword options, got {type(value).__name__}")
-    return dict(value)
-
-
-# ------------------------------------------------------------------- stereo -> patch
-def _jumps(step: np.ndarray, *, axis: int, threshold: float, span: int = 7) -> np.ndarray:
-    """Disparity steps between neighbours that depart from the surface's own slope.
-
-    ``step`` holds the differences between neighbours along ``axis``; the local slope is
-    their median over ``span`` neighbours along the same axis, so a steeply slanted but
-    smooth surface (the table top: about 0.9 px per row) is not an edge, while a step
-    onto another surface is. NaN steps (next to a pixel without disparity) are not
-    jumps: the caller treats pixels without disparity as edges anyway.
-    """
-    finite = np.isfinite(step)
-    size = [1, 1]
-    size[axis] = span
-    slope = ndimage.median_filter(np.where(finite, step, 0.0), size=tuple(size), mode="nearest")
-    return finite & (np.abs(np.where(finite, step, 0.0) - slope) > threshold)
-
-
-FAILED_REGION_MIN_PX = 500
-"""Size (pixels) from which a region searched in vain gets the wide ``failed_margin_px``."""
-
-MERGE_FILTER_DEFAULTS = {"edge_margin_px": 6, "disparity_jump_px": 3.0, "max_hole_px": 64,
-                         "failed_margin_px": 14, "max_local_cost_ratio": 0.5}
-"""Default options of :func:`reliable_stereo_points`, the filter before merging."""
-
-
-def merge_filter_options(**options) -> dict:
-    """The options of :func:`reliable_stereo_points`, checked, defaults filled in.
-
-    Raises
-    ------
-    ValueError, TypeError
-        An unknown option, or a value out of range (named in the message).
-    """
-    unknown = sorted(set(options) - set(MERGE_FILTER_DEFAULTS))
-    if unknown:
-        raise ValueError(f"unknown merge filter option(s) {unknown}; allowed: {sorted(MERGE_FILTER_DEFAULTS)}")
-    out = {**MERGE_FILTER_DEFAULTS, **options}
-    out["edge_margin_px"] = _int_option("edge_margin_px", out["edge_margin_px"], minimum=0, maximum=100)
-    out["disparity_jump_px"] = _float_option("disparity_jump_px", out["disparity_jump_px"], lo=0.0, lo_open=True)
-    out["max_hole_px"] = _int_option("max_hole_px", out["max_hole_px"], minimum=0, maximum=1_000_000)
-    out["failed_margin_px"] = _int_option("failed_margin_px", out["failed_margin_px"], minimum=0, maximum=100)
-    if out["max_local_cost_ratio"] is not None:
-        out["max_local_cost_ratio"] = _float_option("max_local_cost_ratio", out["max_local_cost_ratio"],
-                                                    lo=0.0, lo_open=True)
-    return out
-
-
-def _pinholes(missing: np.ndarray, disparity: np.ndarray, *, max_hole_px: int, tolerance: float) -> np.ndarray:
-    """Pixels of small holes that lie inside one smooth surface, (H, W) bool.
-
-    A hole (a 4-connected component of ``missing`` of at most ``max_hole_px`` pixels,
-    off the image border) is a pinhole when the disparities round it (its 8-neighbours
-    with a disparity) fit one plane ``d = a + b row + c col`` to within ``tolerance``
-    px: a slanted surface with a foreshortened texture leaves many such holes. A hole
-    between two surfaces (at a depth edge, say a barrel's rim over the wall behind) has
-    both round it and fits no plane, so it stays an edge.
-    """
-    labels, n = ndimage.label(missing)
-    out = np.zeros(missing.shape, bool)
-    if n == 0:
-        return out
-    sizes = np.bincount(labels.ravel(), minlength=n + 1)
-    small = sizes <= max_hole_px
-    small[0] = False
-    small[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = False
-    if not small.any():
-        return out
-    # each disparity pixel next to a small hole belongs to the ring of (one of) its holes
-    ring_label = ndimage.grey_dilation(np.where(small[labels], labels, 0), size=(3, 3))
-    ring = np.isfinite(disparity) & (ring_label > 0)
-    lab = ring_label[ring]
-    rows, cols = np.nonzero(ring)
-    d = disparity[ring]
-    count = np.bincount(lab, minlength=n + 1).astype(float)
-    safe = np.maximum(count, 1.0)
-    # centred coordinates per hole keep the 3 x 3 normal equations well conditioned
-    r = rows - (np.bincount(lab, rows, n + 1) / safe)[lab]
-    c = cols - (np.bincount(lab, cols, n + 1) / safe)[lab]
-
-    def total(values):
-        return np.bincount(lab, values, n + 1)
-
-    A = np.stack([np.stack([count, total(r), total(c)], -1),
-                  np.stack([total(r), total(r * r), total(r * c)], -1),
-                  np.stack([total(c), total(r * c), total(c * c)], -1)], -2)
-    b = np.stack([total(d), total(r * d), total(c * d)], -1)
-    fit = (count >= 6) & small & (np.abs(np.linalg.det(A)) > 1e-6)
-    coef = np.zeros((n + 1, 3))
-    coef[fit] = np.linalg.solve(A[fit], b[fit][..., None])[..., 0]
-    residual = np.abs(d - (coef[lab, 0] + coef[lab, 1] * r + coef[lab, 2] * c))
-    worst = np.zeros(n + 1)
-    np.maximum.at(worst, lab, residual)
-    pinhole = fit & (worst <= tolerance)
-    return pinhole[labels]
-
-
-def reliable_stereo_points(local_surface: LocalSurface, *,
-                           edge_margin_px: int = MERGE_FILTER_DEFAULTS["edge_margin_px"],
-                           disparity_jump_px: float = MERGE_FILTER_DEFAULTS["disparity_jump_px"],
-                           max_hole_px: int = MERGE_FILTER_DEFAULTS["max_hole_px"],
-                           failed_margin_px: int = MERGE_FILTER_DEFAULTS["failed_margin_px"],
-                           max_local_cost_ratio: float | None = MERGE_FILTER_DEFAULTS["max_local_cost_ratio"],
-                           ) -> tuple[np.ndarray, np.ndarray]:
-    """Stereo pixels safe to merge, and their confidence.
-
-    A pixel is dropped when it lies within ``edge_margin_px`` (city-block distance)
-    of a region without disparity or of a disparity jump between two 4-neighbours:
-    at depth edges the matcher gives a few pixels the disparity of the neighbouring
-    surface. A jump is a step that departs by more than ``disparity_jump_px`` from the
-    median step of the 7 neighbours along the same line, so that a smooth surface
-    however slanted is kept (the table top changes by about 0.9 px per row at 17.5 mm).
-    Holes of at most ``max_hole_px`` pixels whose surrounding disparities fit one plane
-    (within ``disparity_jump_px``) are not regions without disparity: a foreshortened
-    texture (the table top again) leaves many such pinholes, and dilating each would
-    erase the surface; a hole between two surfaces fits no plane and stays an edge.
-    Next to pixels the matcher searched and left without disparity the margin is the
-    wider ``failed_margin_px``: that is where a surface whose true disparity lay outside
-    the window meets the one matched, and the matcher's smoothness carries the matched
-    surface's disparity up to a dozen pixels across the boundary (measured at the
-    barrel's rim over the wall in a paper-mode patch). Last, a pixel is dropped when the
-    census cost of its match, averaged over 9 x 9 pixels, exceeds
-    ``max_local_cost_ratio`` times that of the disparities 9 px either side (a wrong
-    surface carried over matches no better than chance). The confidence of a kept pixel
-    is the share of kept pixels in its 5 x 5 neighbourhood (0..1).
-
-    Parameters
-    ----------
-    local_surface : LocalSurface
-        From :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`.
-    edge_margin_px : int, px
-        0 keeps every valid pixel.
-    disparity_jump_px : float, px
-        Largest departure of a step between 4-neighbours from the local median step
-        inside one surface.
-    max_hole_px : int, px
-        Largest hole (pixels, 4-connected) that may count as a pinhole inside one
-        surface rather than an edge; 0 treats every pixel without disparity as an edge.
-    failed_margin_px : int, px
-        Margin, along the rows, round regions of at least
-        :data:`FAILED_REGION_MIN_PX` pixels searched in vain.
-    max_local_cost_ratio : float or None
-        The local matching-cost test; None skips it.
-
-    Returns
-    -------
-    keep : (H, W) bool ndarray
-    confidence : (H, W) float ndarray
-        0 where not kept.
-
-    References
-    ----------
-    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 5 step 3.3 (merging only what
-       the local surface estimate supports).
-    """
-    if not isinstance(local_surface, LocalSurface):
-        raise TypeError(f"local_surface must be a vsrlib.observer.estimate.stereo.LocalSurface, got {type(local_surface).__name__}")
-    options = merge_filter_options(edge_margin_px=edge_margin_px, disparity_jump_px=disparity_jump_px,
-                                   max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
-                                   max_local_cost_ratio=max_local_cost_ratio)
-    edge_margin_px, disparity_jump_px = options["edge_margin_px"], options["disparity_jump_px"]
-    max_hole_px, failed_margin_px = options["max_hole_px"], options["failed_margin_px"]
-    max_local_cost_ratio = options["max_local_cost_ratio"]
-    valid = np.asarray(local_surface.valid, bool) & np.all(np.isfinite(local_surface.P_left), axis=2)
-    if edge_margin_px == 0:
-        keep = valid.copy()
-    else:
-        disparity = np.where(valid, np.asarray(local_surface.disparity, float), np.nan)
-        edge = ~valid
-        if max_hole_px > 0:
-            edge &= ~_pinholes(edge, disparity, max_hole_px=max_hole_px, tolerance=disparity_jump_px)
-        match = local_surface.match
-        searched = (np.asarray(match.searched_min) >= 0 if match is not None
-                    else np.isfinite(np.asarray(local_surface.prior, float)))
-        failed = edge & searched
-        if failed.any():
-            # only wide failures: a surface whose disparity lay outside the window, not a
-            # textureless patch or a cluster of pinholes
-            labels, n = ndimage.label(failed)
-            failed &= (np.bincount(labels.ravel(), minlength=n + 1) >= FAILED_REGION_MIN_PX)[labels] & (labels > 0)
-        jump_rows = _jumps(np.diff(disparity, axis=0), axis=0, threshold=disparity_jump_px)
-        jump_cols = _jumps(np.diff(disparity, axis=1), axis=1, threshold=disparity_jump_px)
-        edge[:-1] |= jump_rows
-        edge[1:] |= jump_rows
-        edge[:, :-1] |= jump_cols
-        edge[:, 1:] |= jump_cols
-        near_edge = ndimage.binary_dilation(edge, iterations=edge_margin_px)
-        if failed_margin_px > edge_margin_px and failed.any():
-            # along the epipolar lines only: the matcher's disparities spread along them
-            near_edge |= ndimage.binary_dilation(failed, structure=np.ones((1, 3), bool),
-                                                 iterations=failed_margin_px)
-        keep = valid & ~near_edge
-    if max_local_cost_ratio is not None and keep.any():
-        disparity = np.where(keep, np.asarray(local_surface.disparity, float), np.nan)
-        cost, above, below = local_census_costs(local_surface.left, local_surface.right,
-                                                (disparity, disparity + 9.0, disparity - 9.0), box=9)
-        chance = 0.5 * (above + below)
-        with np.errstate(invalid="ignore"):
-            # where a shifted match falls off the image (inf) the test has no chance level: keep
-            keep &= ~(np.isfinite(chance) & (cost > max_local_cost_ratio * chance))
-    confidence = ndimage.uniform_filter(keep.astype(float), size=5, mode="constant")
-    confidence = np.where(keep, np.clip(confidence, 0.0, 1.0), 0.0)
-    return keep, confidence
-
-
-def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int, **filter_options):
-    """A home-frame :class:`~vsrlib.observer.map.surface_map.SurfacePatch` from a local surface.
-
-    The reliable pixels (:func:`reliable_stereo_points`) of the left-camera point
-    image are moved to the home frame by the pose the pair was grabbed at (rigid
-    transform only, Section 5 step 3).
-
-    Parameters
-    ----------
-    local_surface : LocalSurface
-    fixation : int
-        The fixation number recorded as the points' provenance.
-    **filter_options
-        Options of :func:`reliable_stereo_points` (default :data:`MERGE_FILTER_DEFAULTS`).
-
-    Returns
-    -------
-    patch : SurfacePatch or None
-        None when no pixel is left.
-    n_kept : int
-        Points in the patch.
-    """
-    keep, confidence = reliable_stereo_points(local_surface, **filter_options)
-    if not keep.any():
-        return None, 0
-    patch = _patch(local_surface, confidence, fixation=fixation)
-    return patch, len(patch)
-
-
-def _patch(local_surface: LocalSurface, confidence: np.ndarray, *, fixation: int):
-    state = local_surface.state
-    return patch_from_camera_points(local_surface.P_left, confidence, local_surface.left_cam2home,
-                                    camera2home(state, "right"), zoom_m=state.zoom, fixation=fixation,
-                                    cue="stereo")
-
-
-def searched_without_estimate(local_surface: LocalSurface, keep: np.ndarray, surface_map: SurfaceMap, *,
-                              half_width: int = 6, subsample: int = 2) -> np.ndarray:
-    """Map cells that stereo searched in this pair and left without a reliable point.
-
-    A left-image pixel was *searched* when it had an initial disparity (a seed) and
-    its whole search window lies inside the right image. Where such a pixel is not
-    kept (:func:`reliable_stereo_points`), its direction, cast at the seed depth from
-    the left camera into the home frame, is marked. Looking there again from nearly
-    the same place would search the same windows, so :func:`reconstruct` does not
-    choose targets there while they stay unmapped (in the paper's rectangle mode only
-    the rectangle was searched; in the full-grid mode every confident cell).
-
-    Parameters
-    ----------
-    local_surface : LocalSurface
-    keep : (H, W) bool ndarray
-        The pixels merged into the map.
-    surface_map : SurfaceMap
-        Gives the direction grid.
-    half_width : int, px
-        The matcher's search half-width.
-    subsample : int
-        Every ``subsample``-th pixel in each direction is cast (cells are 2.4 px at
-        17.5 mm, so 2 leaves no holes).
-
-    Returns
-    -------
-    searched : (n_el, n_az) bool ndarray
-    """
-    from vsrlib.common.optics import focal_length_px, pixel_directions
-    from vsrlib.common.transforms import transform_points
-
-    prior = np.asarray(local_surface.prior, float)[::subsample, ::subsample]
-    keep = np.asarray(keep, bool)[::subsample, ::subsample]
-    rows = np.arange(0, local_surface.prior.shape[0], subsample)[:, None]
-    cols = np.arange(0, local_surface.prior.shape[1], subsample)[None, :]
-    with np.errstate(invalid="ignore"):
-        searched = np.isfinite(prior) & (prior > 0) & (cols - prior - half_width >= 0) & ~keep
-    out = np.zeros(surface_map.shape, bool)
-    if not searched.any():
-        return out
-    r, c = np.nonzero(searched)
-    zoom = local_surface.state.zoom
-    depth = focal_length_px(zoom) * fixmod.BASELINE_M / prior[r, c]
-    P_left = pixel_directions(zoom, rows[r, 0], cols[0, c]) * depth[:, None]
-    az, el, _ = angles_from_points(transform_points(local_surface.left_cam2home, P_left))
-    rr, cc, inside = surface_map.cell_index(az, el)
-    out[rr[inside], cc[inside]] = True
-    return out
-
-
-# ------------------------------------------------------------ the map check of 6.3
-@dataclass
-class MapCheck:
-    """Outcome of :func:`map_occlusion_check` for one target.
+    Checked on creation. ``step`` and ``unmapped_per`` default to None, the mode's value
+    (:meth:`for_mode`: :data:`DEFAULT_STEPS_RAD`, :data:`DEFAULT_UNMAPPED_PER`).
 
     Attributes
     ----------
-    target_home : (3,) float ndarray, m
-        The target aimed at.
-    seen_point_home : (3,) float ndarray or None, m
-        The point on the left camera's optical axis at its focus range; None when
-        focus found no peak.
-    left_range_m : float, m
-        The left camera's focus range (NaN without a peak).
-    blocked : bool
-        Whether the map hides the seen point, or the region about it, from a camera.
-    blocked_side : str
-        'right' or 'left' (the first camera found blocked), '' when not blocked.
-    occluded_point_home : (3,) float ndarray or None, m
-        The (sample) point found hidden.
-    blocking_point_home : (3,) float ndarray or None, m
-        The nearest map point on the blocked camera's line of sight to it.
-    state : HeadState
-        Head state of the check (aimed at the target, full zoom).
-    frames : int
-        Frames grabbed (the left camera's focus search).
-    """
-
-    target_home: np.ndarray
-    seen_point_home: np.ndarray | None
-    left_range_m: float
-    blocked: bool
-    blocked_side: str
-    occluded_point_home: np.ndarray | None
-    blocking_point_home: np.ndarray | None
-    state: object
-    frames: int
-
-
-def _nearest_occluder(cloud: np.ndarray, viewpoint: np.ndarray, point: np.ndarray, radius: float,
-                      depth_margin: float) -> np.ndarray | None:
-    """Nearest map point within ``radius`` of the sight line viewpoint -> point, nearer than it."""
-    M = cloud - viewpoint
-    dist = np.linalg.norm(M, axis=1)
-    w = point - viewpoint
-    d_point = float(np.linalg.norm(w))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos = (M @ (w / d_point)) / dist
-    near = (cos >= math.cos(radius)) & (dist < d_point * (1.0 - depth_margin))
-    if not near.any():
-        return None
-    idx = np.flatnonzero(near)
-    return cloud[idx[np.argmin(dist[idx])]].copy()
-
-
-def _region_samples(left_cam2home: np.ndarray, range_m: float, clearance: float, samples: int) -> np.ndarray:
-    """Points at ``range_m`` from the left optic point, on rays turned about the camera's
-    vertical axis by -clearance..clearance (the horizontal neighbourhood of the centre)."""
-    from vsrlib.common.transforms import rotation_y
-
-    angles = np.linspace(-clearance, clearance, samples) if samples > 1 and clearance > 0 else np.zeros(1)
-    o, R = left_cam2home[:3, 3], left_cam2home[:3, :3]
-    rays = np.stack([R @ rotation_y(a) @ np.array([0.0, 0.0, 1.0]) for a in angles])
-    return o + range_m * rays, angles
-
-
-def map_occlusion_check(device, calibration: LensCalibration, surface_map: SurfaceMap, target_home, *,
-                        clearance: float = math.radians(1.1), samples: int = 5,
-                        zoom_m: float = fixmod.FIXATION_ZOOM_M, f_number: float = fixmod.FIXATION_F_NUMBER,
-                        focus_options: dict | None = None) -> MapCheck:
-    """Aim at a target, range the left image centre by focus, and ask the map (Section 6.3).
-
-    The head is aimed at the target with symmetric vergence
-    (:func:`vsrlib.observer.fixate.fixation.aim_at`), both lenses zoomed to ``zoom_m`` at
-    ``f_number``; the left camera finds the range along its optical axis by focus
-    (:func:`vsrlib.observer.fixate.fixation.initial_target_from_left_centre`). The point found is
-    compared with the composite map before the right camera is focused: if the map
-    holds surface on the right camera's line of sight to it, nearer than the point
-    (:func:`vsrlib.observer.map.surface_map.line_of_sight_blocked`), the right camera cannot see
-    it. The same test is made for ``samples`` points at the same range on rays turned
-    horizontally by up to ``clearance`` either side of the left optical axis (for both
-    cameras): the local surface is estimated about the fixation point (a focus-grid
-    cell at 17.5 mm is 2.2 deg wide), so a fixation point just beside an occluding
-    edge would give a patch mostly in the occluded region.
-
-    Parameters
-    ----------
-    device : HeadDevice
-    calibration : LensCalibration
-        Covers ``zoom_m``.
-    surface_map : SurfaceMap
-    target_home : (3,) array_like, m
+    step : float or None, rad
+        How far past the border the new viewing direction lies, 0 < step <= 20 deg.
+    exclude_radius : float, rad
+        Targets within this angle (0..20 deg) of a direction tried before (a target or a
+        fixation point, or a target the map showed hidden) are not chosen again.
     clearance : float, rad
-        Half-width of the neighbourhood checked (0 checks the seen point only).
-    samples : int
-        Points across the neighbourhood (odd numbers include the centre).
-    zoom_m, f_number : float
-        Lens settings of the check (the fixation's, 105 mm f/2.8 by default).
-    focus_options : dict, optional
-        Passed to :func:`vsrlib.observer.cues.focus.search_focus`.
-
-    Returns
-    -------
-    MapCheck
+        Half-width (0..10 deg) of the neighbourhood of the left camera's point that must
+        be visible to both cameras according to the map
+        (:func:`vsrlib.observer.select.map_check.map_occlusion_check`); default 1.1 deg,
+        half a focus-grid cell at 17.5 mm.
+    max_map_retries : int
+        How many times (0..50) a target the map shows hidden is replaced (each retry
+        excludes the hidden direction and steps one ``step`` further past the border)
+        before the fixation is given up.
+    max_fixation_retries : int
+        How many times (0..20) a fixation that fails (Step 2: no focus range agreement,
+        a target past the travel limits) is replaced by the next target f(P) ranks,
+        within the same fixation, before it is logged as failed. The first fixation is
+        not retried.
+    min_new_cells : int
+        A fixation adding fewer new map cells than this (0..1e7; or failing) is
+        unproductive: candidates within ``unproductive_radius`` of its border point,
+        target and fixation point are not chosen again. 0 turns this off.
+    unproductive_radius : float, rad
+        0..45 deg; default :data:`DEFAULT_UNPRODUCTIVE_RADIUS_RAD` (half the view at 17.5 mm).
+    unmapped_per : {'field', 'view'} or None
+        Normalisation of criterion 8's unmapped share U (see
+        :func:`vsrlib.observer.select.targets.unmapped_view_fraction`).
+    complete_fraction : float
+        The field counts as mapped, and the loop stops, when this share (0 < share <= 1)
+        of its cells holds an estimate.
 
     Raises
     ------
-    MotorLimitError
-        The target is outside the travel limits (nothing moves).
+    TypeError, ValueError
+        An option of the wrong type or out of range (named in the message).
 
     References
     ----------
-    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 5 (step 1) and 6.3 ("the
-       system compares this scene location with its internal surface map, and detects
-       the occlusion before focusing the right camera").
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2, 5 (step 1) and 6.3.
     """
-    if not isinstance(surface_map, SurfaceMap):
-        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
-    clearance = _float_option("clearance", clearance, hi=math.radians(10.0))
-    samples = _int_option("samples", samples, minimum=1, maximum=101)
-    target = np.asarray(target_home, float)
-    aim = fixmod.aim_at(target)
-    frames0 = device.frames_grabbed
-    device.move(**aim.command())
-    seen, estimate = fixmod.initial_target_from_left_centre(device, calibration, zoom_m=zoom_m, f_number=f_number,
-                                                           focus_options=focus_options)
-    state = device.state
-    blocked, side, occluded, blocker = False, "", None, None
-    if seen is not None and surface_map.n_mapped:
-        cams = {"right": camera2home(state, "right"), "left": camera2home(state, "left")}
-        range_m = float(np.linalg.norm(seen - cams["left"][:3, 3]))
-        points, angles = _region_samples(cams["left"], range_m, clearance, samples)
-        points[np.argmin(np.abs(angles))] = seen
-        for name in ("right", "left"):
-            test = points if name == "right" else points[np.abs(angles) > 0]
-            if not len(test):
-                continue
-            hidden = np.atleast_1d(line_of_sight_blocked(surface_map, test, cams[name]))
-            if hidden.any():
-                # report the hidden sample nearest the centre
-                order = np.argsort(np.abs(angles if name == "right" else angles[np.abs(angles) > 0]))
-                first = next(i for i in order if hidden[i])
-                blocked, side, occluded = True, name, test[first].copy()
-                blocker = _nearest_occluder(surface_map.to_point_cloud(), cams[name][:3, 3], occluded,
-                                            surface_map.resolution, 0.05)
-                break
-    return MapCheck(target_home=target, seen_point_home=seen, left_range_m=float(estimate.range_m),
-                    blocked=blocked, blocked_side=side, occluded_point_home=occluded, blocking_point_home=blocker,
-                    state=state, frames=device.frames_grabbed - frames0)
+
+    step: float | None = None
+    exclude_radius: float = math.radians(0.75)
+    clearance: float = math.radians(1.1)
+    max_map_retries: int = 4
+    max_fixation_retries: int = 2
+    min_new_cells: int = DEFAULT_MIN_NEW_CELLS
+    unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD
+    unmapped_per: str | None = None
+    complete_fraction: float = 0.98
+
+    def __post_init__(self):
+        checked = {
+            "step": (None if self.step is None else
+                     check_number("step", self.step, lo=0.0, lo_open=True, hi=MAX_STEP_RAD)),
+            "exclude_radius": check_number("exclude_radius", self.exclude_radius, lo=0.0, hi=math.radians(20.0)),
+            "clearance": check_number("clearance", self.clearance, lo=0.0, hi=math.radians(10.0)),
+            "max_map_retries": check_number("max_map_retries", self.max_map_retries, lo=0, hi=50, integer=True),
+            "max_fixation_retries": check_number("max_fixation_retries", self.max_fixation_retries, lo=0, hi=20,
+                                                 integer=True),
+            "min_new_cells": check_number("min_new_cells", self.min_new_cells, lo=0, hi=10_000_000, integer=True),
+            "unproductive_radius": check_number("unproductive_radius", self.unproductive_radius, lo=0.0,
+                                                hi=math.radians(45.0)),
+            "complete_fraction": check_number("complete_fraction", self.complete_fraction, lo=0.0, lo_open=True,
+                                              hi=1.0),
+        }
+        if self.unmapped_per not in (None, "field", "view"):
+            raise ValueError(f"unmapped_per must be 'field' or 'view' (or None: the mode's), "
+                             f"got {self.unmapped_per!r}")
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)      # canonical int / float
+
+    def for_mode(self, mode: str) -> "SelectionOptions":
+        """These options with ``step`` and ``unmapped_per`` resolved for ``mode`` where None."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        return replace(self, step=DEFAULT_STEPS_RAD[mode] if self.step is None else self.step,
+                       unmapped_per=DEFAULT_UNMAPPED_PER[mode] if self.unmapped_per is None else self.unmapped_per)
 
 
 def field_mapped_fraction(surface_map: SurfaceMap, field=FIELD_OF_INTEREST_RAD) -> float:
@@ -864,22 +498,551 @@ def _fill_record(row: dict, record) -> None:
                    vergence_deg=math.degrees(state.vergence_left))
 
 
+
+
+# ------------------------------------------------------------------- the loop's state
+@dataclass(frozen=True)
+class RunSettings:
+    """Every option of one :func:`reconstruct` run, checked and resolved for its mode.
+
+    Attributes
+    ----------
+    fixations : int
+    mode : str
+    bounds : (4,) tuple of float, rad
+        The field of interest.
+    start : 'left_centre' or (3,) float ndarray, m
+    weights : TargetWeights
+    selection : SelectionOptions
+        With ``step`` and ``unmapped_per`` resolved for the mode.
+    merge_filter : MergeFilterOptions
+    fixation_options, stereo_options : dict
+        Keyword options of the fixation and of the local surface estimation
+        (``right_grid`` False unless given).
+    """
+
+    fixations: int
+    mode: str
+    bounds: tuple
+    start: object
+    weights: TargetWeights
+    selection: SelectionOptions
+    merge_filter: MergeFilterOptions
+    fixation_options: dict
+    stereo_options: dict
+
+    @property
+    def focus_options(self) -> dict | None:
+        """The focus search's options of the fixation, used by the map check too."""
+        return self.fixation_options.get("focus_options")
+
+    @property
+    def half_width(self) -> int:
+        """The matcher's search half-width (px)."""
+        return self.stereo_options.get("half_width", 6)
+
+
+@dataclass
+class ScanState:
+    """What the loop carries from one fixation to the next.
+
+    Attributes
+    ----------
+    surface_map : SurfaceMap
+        The composite map (grown in place; the run keeps a copy per fixation).
+    searched : (n_el, n_az) bool ndarray
+        Directions stereo searched without a reliable result.
+    stereo_f_number : float
+        The aperture the head started with: every stereo pair and its focus grids use
+        it (fixation and the map check stop down to f/2.8 at 105 mm and leave it there).
+    current : (3,) float ndarray or None, m
+        Pi, the current fixation point.
+    first_fixation_home : (3,) float ndarray or None, m
+        P0.
+    excluded, excluded_radii : list
+        Directions tried once (targets and fixation points, home frame, m) and their
+        exclusion radii (rad; wider round unproductive fixations).
+    last_pair : tuple or None
+        (log row, left_cam2home, right_cam2home, zoom) of the last stereo pair.
+    rows, occlusion_rows : list of dict
+        The log rows so far.
+    """
+
+    surface_map: SurfaceMap
+    searched: np.ndarray
+    stereo_f_number: float
+    current: np.ndarray | None = None
+    first_fixation_home: np.ndarray | None = None
+    excluded: list = field(default_factory=list)
+    excluded_radii: list = field(default_factory=list)
+    last_pair: tuple | None = None
+    rows: list = field(default_factory=list)
+    occlusion_rows: list = field(default_factory=list)
+
+    def exclude(self, point, radius: float) -> None:
+        """Leave the direction of ``point`` (3,), m, within ``radius`` (rad) from now on."""
+        self.excluded.append(np.asarray(point, float))
+        self.excluded_radii.append(radius)
+
+    def exclude_known(self, points, radius: float) -> None:
+        """:meth:`exclude` each of ``points`` that is not None and finite."""
+        for P in points:
+            if P is not None and np.all(np.isfinite(P)):
+                self.exclude(P, radius)
+
+    def exclusions(self, default_radius: float) -> tuple:
+        """``exclude_home`` and ``exclude_radius`` for :func:`select_target`."""
+        if not self.excluded:
+            return None, default_radius
+        return np.array(self.excluded), np.array(self.excluded_radii)
+
+
+@dataclass
+class FixationStep:
+    """One fixation in progress: its log row and what each step produced.
+
+    Attributes
+    ----------
+    k : int
+        The fixation number (1-based).
+    row : dict
+        Its log row (:data:`LOG_COLUMNS`).
+    t0 : float, s
+    frames0 : int
+        Clock and frame count at its start.
+    checks : list of MapCheck
+        The map checks made (over every selection and retry).
+    prediction : OcclusionPrediction or None
+    choice : TargetChoice or None
+        Of the last selection.
+    target : (3,) float ndarray, 'left_centre' or None
+        What step 2 aims at.
+    record : FixationRecord or None
+    surface : LocalSurface or None
+    """
+
+    k: int
+    row: dict
+    t0: float
+    frames0: int
+    checks: list = field(default_factory=list)
+    prediction: object = None
+    choice: TargetChoice | None = None
+    target: object = None
+    record: object = None
+    surface: object = None
+
+
+# ------------------------------------------------------------------------- the steps
+def first_target(start, row: dict):
+    """The first fixation's target: the paper's start (the left image centre) or a given point.
+
+    Parameters
+    ----------
+    start : 'left_centre' or (3,) float ndarray, m
+    row : dict
+        The log row (its ``target_source`` is set).
+
+    Returns
+    -------
+    'left_centre' or (3,) float ndarray, m
+        What :func:`vsrlib.observer.fixate.fixation.fixate` aims at.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 6.3 (the first fixation: the left
+       image centre, located by focus).
+    """
+    row["target_source"] = "left_centre" if isinstance(start, str) else "given"
+    return start
+
+
+def directions_to_avoid(state: ScanState, step: FixationStep) -> np.ndarray:
+    """Directions step 1 must not choose, (n_el, n_az) bool (Figure 3, Section 5 step 1).
+
+    The occlusion regions seen from the last stereo pair (the map projected onto both of
+    its image planes; kept in ``step.prediction``) and the directions stereo searched in
+    vain that are still unmapped.
+
+    Parameters
+    ----------
+    state : ScanState
+    step : FixationStep
+
+    Returns
+    -------
+    (n_el, n_az) bool ndarray
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4 (Figure 3) and 5 (step 1).
+    """
+    if state.last_pair is not None:
+        step.prediction = predict_occlusion(state.surface_map, *state.last_pair[1:])
+    avoid = state.searched & ~state.surface_map.mapped
+    step.row["cells_searched"] = int(np.count_nonzero(avoid))
+    if step.prediction is not None:
+        step.row["cells_occluded"] = int(np.count_nonzero(step.prediction.occluded))
+        avoid |= step.prediction.occluded
+    return avoid
+
+
+def choose_visible_target(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
+                          step: FixationStep, avoid: np.ndarray):
+    """The minimum of f that the map shows visible to both cameras, or None (Sections 5 step 1, 6.3).
+
+    Each selection is checked against the map before the right camera is focused
+    (:func:`map_occlusion_check`). A hidden target is an occlusion found by the map: it
+    is excluded and the system "rotates again", one ``step`` further past the border,
+    up to ``max_map_retries`` times; a target past the travel limits is excluded too.
+
+    Parameters
+    ----------
+    device : HeadDevice
+    calibration : LensCalibration
+    settings : RunSettings
+    state : ScanState
+        Updated in place.
+    step : FixationStep
+        The fixation in progress (its row is filled in).
+    avoid : (n_el, n_az) bool ndarray
+        Directions not to choose (:func:`directions_to_avoid`).
+
+    Returns
+    -------
+    (3,) float ndarray or None, m
+        The point the left camera found there (its focus range), else the target.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2, 5 (step 1) and 6.3 ("The
+       system rotates again to the left").
+    """
+    options, weights = settings.selection, settings.weights
+    this_step = options.step
+    for selection in range(1, options.max_map_retries + 2):
+        exclude_home, exclude_radius = state.exclusions(options.exclude_radius)
+        step.choice = select_target(state.surface_map, state.current, state.first_fixation_home, k1=weights.k1,
+                                    k2=weights.k2, k3=weights.k3, step=this_step, field=settings.bounds,
+                                    occlusion=avoid, exclude_home=exclude_home, exclude_radius=exclude_radius,
+                                    k4=weights.k4, unmapped_per=options.unmapped_per)
+        if not step.choice:
+            return None
+        _fill_choice(step.row, step.choice, this_step, selection)
+        _fill_target(step.row, step.choice.target_home)
+        try:
+            check = map_occlusion_check(device, calibration, state.surface_map, step.choice.target_home,
+                                        clearance=options.clearance, focus_options=settings.focus_options)
+        except MotorLimitError:
+            state.exclude(step.choice.target_home, options.exclude_radius)
+            continue
+        step.checks.append(check)
+        step.row["frames_map_check"] += check.frames
+        if not check.blocked:
+            return check.seen_point_home if check.seen_point_home is not None else step.choice.target_home
+        step.row["occlusions_map"] += 1
+        state.occlusion_rows.append(_occlusion_row(step.k, "map", check.blocked_side, check.occluded_point_home,
+                                                   check.blocking_point_home, step.choice.target_home))
+        state.exclude(step.choice.target_home, options.exclude_radius)
+        this_step = min(this_step + options.step, MAX_STEP_RAD)
+    return None
+
+
+def select_step(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
+                step: FixationStep) -> str | None:
+    """Step 1 of Section 5 for a later fixation: sets ``step.target``; returns a stop reason or None.
+
+    The loop stops when the field of interest is mapped (``complete_fraction``) or when
+    no target is left; a fixation whose targets the map all hid is logged as failed.
+
+    Parameters
+    ----------
+    device : HeadDevice
+    calibration : LensCalibration
+    settings : RunSettings
+    state : ScanState
+        Updated in place.
+    step : FixationStep
+        The fixation in progress (its row is filled in).
+
+    Returns
+    -------
+    str or None
+        Why the loop stops here, or None to go on.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 5 ("Repeat until entire scene has
+       been mapped", step 1).
+    """
+    complete = settings.selection.complete_fraction
+    if field_mapped_fraction(state.surface_map, settings.bounds) >= complete:
+        return f"the field of interest is mapped ({complete:.0%} of its cells)"
+    avoid = directions_to_avoid(state, step)
+    step.target = choose_visible_target(device, calibration, settings, state, step, avoid)
+    if step.target is not None:
+        return None
+    if step.checks or step.row["occlusions_map"]:
+        step.row["reason"] = (f"no target visible to both cameras: the map hid {step.row['occlusions_map']} "
+                              f"target(s) in {settings.selection.max_map_retries + 1} selection(s)")
+        return None
+    return f"no target left: {step.choice.reason if step.choice is not None else 'none'}"
+
+
+def fixate_step(device, calibration: LensCalibration, settings: RunSettings, step: FixationStep):
+    """Step 2 of Section 5: exploratory fixation of ``step.target``.
+
+    Focus against vergence, occlusions found by focus, NCC registration
+    (:func:`vsrlib.observer.fixate.fixation.fixate` with ``settings.fixation_options``).
+
+    Parameters
+    ----------
+    device : HeadDevice
+    calibration : LensCalibration
+    settings : RunSettings
+    step : FixationStep
+
+    Returns
+    -------
+    FixationRecord or None
+        None, with the reason logged, when the target lies past the travel limits.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 2.2, 5 (step 2) and 6.3.
+    """
+    try:
+        return fixmod.fixate(device, step.target, calibration, **settings.fixation_options)
+    except MotorLimitError as e:
+        step.row["reason"] = f"fixation target past the travel limits: {e}"
+        return None
+
+
+def _select_and_fixate(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
+                       step: FixationStep) -> str | None:
+    """Steps 1 and 2, a failed fixation replaced by the next target (``max_fixation_retries``).
+
+    Returns a stop reason, or None when the fixation is done (fixated or failed).
+    """
+    tries = 1 + (settings.selection.max_fixation_retries if step.k > 1 else 0)
+    for fixation_try in range(tries):
+        step.prediction = step.choice = step.target = None
+        if step.k == 1:
+            step.target = first_target(settings.start, step.row)
+        else:
+            stop_reason = select_step(device, calibration, settings, state, step)
+            if stop_reason:
+                return stop_reason
+        step.record = None
+        if step.target is not None:
+            step.record = fixate_step(device, calibration, settings, step)
+        if step.record is not None and step.record.success or step.target is None:
+            return None
+        # the fixation failed: the target and the point reached are not chosen again, and
+        # another target is selected for this fixation (its frames count here)
+        step.row["fixation_retries"] = fixation_try + 1
+        state.exclude_known((step.choice.target_home if step.choice else None,
+                             step.record.fixation_point_home if step.record is not None else None),
+                            settings.selection.exclude_radius)
+    return None
+
+
+def _log_fixation(state: ScanState, step: FixationStep) -> None:
+    """The fixation record's part of the log row, and the occlusions found by focus."""
+    record = step.record
+    if record is None:
+        return
+    _fill_record(step.row, record)
+    if step.k == 1 and record.initial_target_home is not None:
+        _fill_target(step.row, record.initial_target_home)
+    for occ in record.occlusions:
+        state.occlusion_rows.append(_occlusion_row(step.k, "focus", occ.blocked_side, occ.occluded_point_home,
+                                                   occ.blocking_point_home, occ.occluded_point_home))
+
+
+def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
+                       step: FixationStep) -> None:
+    """Step 3 of Section 5 after a successful fixation: local surface, filter, merge.
+
+    The fixation point becomes Pi (and P0 the first time); the focus grid and seeded
+    stereo give the local surface (:func:`estimate_local_surface`, at the aperture the
+    head started with), the merge filter keeps its reliable points
+    (:func:`reliable_stereo_points`), which are merged into the map; the directions
+    searched in vain and the pair's pose are kept for step 1.
+
+    Parameters
+    ----------
+    device : HeadDevice
+    calibration : LensCalibration
+    settings : RunSettings
+    state : ScanState
+        Updated in place.
+    step : FixationStep
+        The fixation in progress (its row is filled in).
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 5 (step 3), 6.2 and 6.3.
+    """
+    state.current = np.asarray(step.record.fixation_point_home, float)
+    if state.first_fixation_home is None:
+        state.first_fixation_home = state.current.copy()
+    frames0 = device.frames_grabbed
+    device.move(f_number=state.stereo_f_number)
+    surface = estimate_local_surface(device, calibration, fixation_point_home=state.current, mode=settings.mode,
+                                     **settings.stereo_options)
+    step.row["frames_stereo"] = device.frames_grabbed - frames0
+    step.row["stereo_valid_fraction"] = surface.valid_fraction
+    step.row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
+    keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter)
+    step.row["patch_points"] = int(np.count_nonzero(keep))
+    if keep.any():
+        report = state.surface_map.add_patch(surface_patch(surface, confidence, fixation=step.k - 1))
+        step.row.update(cells_new=report.n_new, cells_merged=report.n_merged, cells_replaced=report.n_replaced,
+                        cells_rejected=report.n_rejected)
+    state.searched |= searched_without_estimate(surface, keep, state.surface_map, half_width=settings.half_width)
+    state.last_pair = (step.k - 1, surface.left_cam2home, camera2home(surface.state, "right"), surface.state.zoom)
+    step.surface = surface
+
+
+def leave_tried_directions(settings: RunSettings, state: ScanState, step: FixationStep) -> None:
+    """Exclude the directions this fixation tried; wider round an unproductive one (Section 6.3).
+
+    A direction tried once is not chosen again: neither the target nor the point
+    fixated. An unproductive fixation (fewer than ``min_new_cells`` new cells, or none)
+    shows that the map's border does not extend there, so the neighbourhood of its
+    border point and target is left for good and the scan moves on outward ("incrementally
+    building up the global surface map").
+
+    Parameters
+    ----------
+    settings : RunSettings
+    state : ScanState
+        Its exclusions grow.
+    step : FixationStep
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2 and 6.3.
+    """
+    options = settings.selection
+    fixated = step.record.fixation_point_home if step.record is not None else None
+    state.exclude_known((step.choice.target_home if step.choice else None, fixated), options.exclude_radius)
+    if step.k > 1 and step.choice and step.row["cells_new"] < options.min_new_cells:
+        step.row["unproductive"] = True
+        state.exclude_known((step.choice.border_point_home, step.choice.target_home, fixated),
+                            options.unproductive_radius)
+
+
+def _close_row(device, settings: RunSettings, state: ScanState, step: FixationStep, run: Reconstruction) -> None:
+    """Finish the fixation's log row and keep its products (a copy of the map) in the run."""
+    row = step.row
+    row["occlusion_detected_by"] = "+".join(
+        how for how, n in (("focus", row["occlusions_focus"]), ("map", row["occlusions_map"])) if n)
+    row["map_cells"] = state.surface_map.n_mapped
+    row["field_mapped_fraction"] = field_mapped_fraction(state.surface_map, settings.bounds)
+    row["frames"] = device.frames_grabbed - step.frames0
+    row["seconds"] = time.perf_counter() - step.t0
+    state.rows.append(row)
+    run.maps.append(state.surface_map.copy())
+    run.records.append(step.record)
+    run.surfaces.append(step.surface)
+    run.predictions.append(step.prediction)
+    run.prediction_rows.append(state.last_pair[0] if step.prediction is not None else None)
+    run.choices.append(step.choice)
+    run.map_checks.append(step.checks)
+    run.first_fixation_home = state.first_fixation_home
+
+
+# ----------------------------------------------------------------------- the options
+def _option_dict(name: str, value) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise TypeError(f"{name} must be a dict of keyword options, got {type(value).__name__}")
+    return dict(value)
+
+
+def _option_object(name: str, value, kind: type):
+    if value is None:
+        return kind()
+    if not isinstance(value, kind):
+        raise TypeError(f"{name} must be a {kind.__module__}.{kind.__name__} or None, got {type(value).__name__}")
+    return value
+
+
+def _check_start(start):
+    if isinstance(start, str):
+        if start != "left_centre":
+            raise ValueError(f"start must be 'left_centre' or a 3-D point (m), got {start!r}")
+        return start
+    try:
+        point = np.asarray(start, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"start must be 'left_centre' or a 3-D point (m), got {start!r}") from None
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"start must be 'left_centre' or a finite 3-D point (x, y, z) in m, got {start!r}")
+    return point
+
+
+def _check_stereo_options(stereo_options) -> dict:
+    stereo_options = _option_dict("stereo_options", stereo_options)
+    for key in ("fixation_point_home", "mode"):
+        if key in stereo_options:
+            raise ValueError(f"stereo_options must not set {key!r}: reconstruct sets it")
+    # no step of the loop reads the right image's focus grid (the paper derives it, Section
+    # 6.3, but its rules use the left one), and it costs a sweep of full frames per fixation
+    return {"right_grid": False, **stereo_options}
+
+
+def _settings(calibration, *, fixations, mode, field, start, weights, selection, merge_filter, fixation_options,
+              stereo_options) -> RunSettings:
+    """Every option of :func:`reconstruct` checked, before anything moves."""
+    fixations = check_number("fixations", fixations, lo=1, hi=1000, integer=True)
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    bounds = check_field(field)
+    weights = _option_object("weights", weights, TargetWeights)
+    selection = _option_object("selection", selection, SelectionOptions).for_mode(mode)
+    merge_filter = _option_object("merge_filter", merge_filter, MergeFilterOptions)
+    fixation_options = _option_dict("fixation_options", fixation_options)
+    stereo_options = _check_stereo_options(stereo_options)
+    if not isinstance(calibration, LensCalibration):
+        raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
+                        f"got {type(calibration).__name__}")
+    return RunSettings(fixations=fixations, mode=mode, bounds=bounds, start=_check_start(start), weights=weights,
+                       selection=selection, merge_filter=merge_filter, fixation_options=fixation_options,
+                       stereo_options=stereo_options)
+
+
+def _parameters(settings: RunSettings) -> dict:
+    """The run's options as plain values, for :attr:`Reconstruction.parameters`."""
+    w, s, start = settings.weights, settings.selection, settings.start
+    return {"fixations": settings.fixations, "mode": settings.mode, "field_rad": list(settings.bounds),
+            "k1_per_m": w.k1, "k2_per_rad": w.k2, "k3_per_rad": w.k3, "step_rad": s.step,
+            "start": start if isinstance(start, str) else np.asarray(start).tolist(),
+            "max_map_retries": s.max_map_retries, "max_fixation_retries": s.max_fixation_retries,
+            "exclude_radius_rad": s.exclude_radius, "clearance_rad": s.clearance,
+            "complete_fraction": s.complete_fraction, "k4": w.k4, "min_new_cells": s.min_new_cells,
+            "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
+            "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
+            "unmapped_per": s.unmapped_per}
+
+
+def _starting_map(surface_map) -> SurfaceMap:
+    if surface_map is None:
+        return SurfaceMap()
+    if isinstance(surface_map, SurfaceMap):
+        return surface_map.copy()
+    raise TypeError(f"surface_map must be a SurfaceMap or None, got {type(surface_map).__name__}")
+
+
+# -------------------------------------------------------------------------- the loop
 def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mode: str = "paper",
-                field=FIELD_OF_INTEREST_RAD, k1: float = DEFAULT_K1_PER_M, k2: float = DEFAULT_K2_PER_RAD,
-                k3: float = DEFAULT_K3_PER_RAD, step: float | None = None, start="left_centre",
-                surface_map: SurfaceMap | None = None, max_map_retries: int = 4, max_fixation_retries: int = 2,
-                exclude_radius: float = math.radians(0.75), clearance: float = math.radians(1.1),
-                complete_fraction: float = 0.98, k4: float = DEFAULT_K4,
-                min_new_cells: int = DEFAULT_MIN_NEW_CELLS,
-                unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD,
-                edge_margin_px: int = MERGE_FILTER_DEFAULTS["edge_margin_px"],
-                disparity_jump_px: float = MERGE_FILTER_DEFAULTS["disparity_jump_px"],
-                max_hole_px: int = MERGE_FILTER_DEFAULTS["max_hole_px"],
-                failed_margin_px: int = MERGE_FILTER_DEFAULTS["failed_margin_px"],
-                max_local_cost_ratio: float | None = MERGE_FILTER_DEFAULTS["max_local_cost_ratio"],
-                fixation_options: dict | None = None,
-                stereo_options: dict | None = None, unmapped_per: str | None = None,
-                progress: bool = True) -> Reconstruction:
+                field=FIELD_OF_INTEREST_RAD, start="left_centre", surface_map: SurfaceMap | None = None,
+                weights: TargetWeights | None = None, selection: SelectionOptions | None = None,
+                merge_filter: MergeFilterOptions | None = None, fixation_options: dict | None = None,
+                stereo_options: dict | None = None, progress: bool = True) -> Reconstruction:
     """Run the surface-reconstruction algorithm of Section 5 on a head.
 
     Parameters
@@ -890,7 +1053,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     calibration : LensCalibration
         Focus calibration covering 105 mm and 17.5 mm (Section 6.1).
     fixations : int
-        Number of fixations to perform (>= 1); a failed one counts and is logged.
+        Number of fixations to perform (1..1000); a failed one counts and is logged.
     mode : {'paper', 'full_grid'}
         Seeds for stereo: the paper's largest same-depth rectangle round the fixation
         cell, or every confident focus-grid cell (an extension).
@@ -898,15 +1061,6 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         Field of interest: targets are chosen inside it and the loop ends when it is
         mapped (default :data:`vsrlib.observer.map.surface_map.FIELD_OF_INTEREST_RAD`,
         -30..30 deg by -10..10 deg).
-    k1 : float, 1/m
-        Weight of the range R(P) of a border point in f (Section 4.1.2).
-    k2, k3 : float, 1/rad
-        Weights of the angles A(P, Pi) from the current and A(P, P0) from the first
-        fixation point.
-    step : float or None, rad
-        How far past the border the new viewing direction lies; None takes the
-        mode's default (:data:`DEFAULT_STEPS_RAD`: the paper's 1 deg, Section 6.3, or
-        half the view at 17.5 mm in the full-grid mode).
     start : 'left_centre' or (3,) array_like (m)
         The first target: the paper's start (the left image centre, located by
         focus) or a point.
@@ -914,48 +1068,22 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         A map to extend (it is copied); default an empty
         :class:`~vsrlib.observer.map.surface_map.SurfaceMap` (azimuth +-45 deg, elevation +-25 deg,
         0.1 deg cells).
-    max_map_retries : int
-        How many times a target the map shows hidden from the right camera is
-        replaced (each retry excludes the hidden direction and steps one ``step``
-        further past the border) before the fixation is given up.
-    max_fixation_retries : int
-        How many times a fixation that fails (Step 2: no focus range agreement, a target
-        past the travel limits) is replaced by the next target f(P) ranks, within the
-        same fixation, before it is logged as failed. The first fixation is not retried.
-    exclude_radius : float, rad
-        Targets within this angle of a direction tried before (a target or a fixation
-        point, or a target the map showed hidden) are not chosen again.
-    clearance : float, rad
-        Half-width of the neighbourhood of the left camera's point that must be
-        visible to both cameras according to the map (:func:`map_occlusion_check`);
-        default 1.1 deg, half a focus-grid cell at 17.5 mm.
-    complete_fraction : float
-        The field counts as mapped when this share of its cells holds an estimate.
-    k4 : float, dimensionless
-        Weight of criterion 8 of Section 4.1.2 ("uncover as much as possible of the
-        currently unknown part of the visual field"): candidates are ranked by
-        f + k4 (1 - U), U the unmapped share of the in-field directions in the view at
-        17.5 mm about the new viewing direction. 0 ranks by f alone.
-    min_new_cells : int
-        A fixation adding fewer new map cells than this (or failing) is unproductive:
-        the border there does not extend, and candidates within ``unproductive_radius``
-        of its border point and target are not chosen again, so the scan moves on.
-        0 turns this off.
-    unproductive_radius : float, rad
-        Default :data:`DEFAULT_UNPRODUCTIVE_RADIUS_RAD` (half the view at 17.5 mm).
-    edge_margin_px, disparity_jump_px, max_hole_px, failed_margin_px, max_local_cost_ratio :
-        Filtering of the stereo output before merging, see
-        :func:`reliable_stereo_points`.
+    weights : TargetWeights, optional
+        k1 (1/m), k2, k3 (1/rad) of f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) and k4
+        of criterion 8 (default ``TargetWeights()``: 1, 0.5, 1 and :data:`DEFAULT_K4`).
+    selection : SelectionOptions, optional
+        The rules of step 1 and the stop rule (default ``SelectionOptions()``: the
+        mode's step and criterion-8 normalisation, :data:`DEFAULT_STEPS_RAD` and
+        :data:`DEFAULT_UNMAPPED_PER`).
+    merge_filter : MergeFilterOptions, optional
+        Filtering of the stereo output before merging (default ``MergeFilterOptions()``),
+        see :func:`vsrlib.observer.estimate.merge_filter.reliable_stereo_points`.
     fixation_options : dict, optional
         Passed to :func:`vsrlib.observer.fixate.fixation.fixate` (e.g. ``focus_options``).
     stereo_options : dict, optional
         Passed to :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (e.g. ``half_width``);
         ``right_grid`` defaults to False here: no step of the loop reads the right
         image's focus grid, and it costs 11 full frames per fixation.
-    unmapped_per : {'field', 'view'}, optional
-        Normalisation of criterion 8's unmapped share U (see
-        :func:`vsrlib.observer.select.targets.unmapped_view_fraction`); default :data:`DEFAULT_UNMAPPED_PER`
-        for the mode ('field').
     progress : bool
         Show a tqdm progress bar (on stderr).
 
@@ -967,7 +1095,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     Raises
     ------
     ValueError, TypeError
-        Bad options (named in the message).
+        Bad options (named in the message), before the head moves.
 
     Notes
     -----
@@ -982,240 +1110,37 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     """
     from tqdm import tqdm
 
-    fixations = _int_option("fixations", fixations, minimum=1, maximum=1000)
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    bounds = check_field(field)
-    for name, value in (("k1", k1), ("k2", k2), ("k3", k3)):
-        _float_option(name, value)
-    if k1 == k2 == k3 == 0:
-        raise ValueError("k1, k2 and k3 are all zero: f(P) would not rank the candidates")
-    if step is None:
-        step = DEFAULT_STEPS_RAD[mode]
-    step = _float_option("step", step, lo=0.0, lo_open=True, hi=math.radians(20.0))
-    k4 = _float_option("k4", k4)
-    if unmapped_per is None:
-        unmapped_per = DEFAULT_UNMAPPED_PER[mode]
-    if unmapped_per not in ("field", "view"):
-        raise ValueError(f"unmapped_per must be 'field' or 'view', got {unmapped_per!r}")
-    min_new_cells = _int_option("min_new_cells", min_new_cells, minimum=0, maximum=10_000_000)
-    unproductive_radius = _float_option("unproductive_radius", unproductive_radius, hi=math.radians(45.0))
-    max_map_retries = _int_option("max_map_retries", max_map_retries, minimum=0, maximum=50)
-    max_fixation_retries = _int_option("max_fixation_retries", max_fixation_retries, minimum=0, maximum=20)
-    exclude_radius = _float_option("exclude_radius", exclude_radius, hi=math.radians(20.0))
-    clearance = _float_option("clearance", clearance, hi=math.radians(10.0))
-    complete_fraction = _float_option("complete_fraction", complete_fraction, lo=0.0, lo_open=True, hi=1.0)
-    merge_filter = merge_filter_options(edge_margin_px=edge_margin_px, disparity_jump_px=disparity_jump_px,
-                                        max_hole_px=max_hole_px, failed_margin_px=failed_margin_px,
-                                        max_local_cost_ratio=max_local_cost_ratio)
-    fixation_options = _options("fixation_options", fixation_options)
-    stereo_options = _options("stereo_options", stereo_options)
-    for key in ("fixation_point_home", "mode"):
-        if key in stereo_options:
-            raise ValueError(f"stereo_options must not set {key!r}: reconstruct sets it")
-    # no step of the loop reads the right image's focus grid (the paper derives it, Section
-    # 6.3, but its rules use the left one), and it costs a sweep of full frames per fixation
-    stereo_options = {"right_grid": False, **stereo_options}
-    if not isinstance(calibration, LensCalibration):
-        raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, got {type(calibration).__name__}")
-    if isinstance(start, str):
-        if start != "left_centre":
-            raise ValueError(f"start must be 'left_centre' or a 3-D point (m), got {start!r}")
-    else:
-        try:
-            start = np.asarray(start, dtype=float)
-        except (TypeError, ValueError):
-            raise TypeError(f"start must be 'left_centre' or a 3-D point (m), got {start!r}") from None
-        if start.shape != (3,) or not np.all(np.isfinite(start)):
-            raise ValueError(f"start must be 'left_centre' or a finite 3-D point (x, y, z) in m, got {start!r}")
-    if surface_map is None:
-        current_map = SurfaceMap()
-    elif isinstance(surface_map, SurfaceMap):
-        current_map = surface_map.copy()
-    else:
-        raise TypeError(f"surface_map must be a SurfaceMap or None, got {type(surface_map).__name__}")
-    focus_options = fixation_options.get("focus_options")
-
-    parameters = {"fixations": fixations, "mode": mode, "field_rad": list(bounds), "k1_per_m": float(k1),
-                  "k2_per_rad": float(k2), "k3_per_rad": float(k3), "step_rad": step,
-                  "start": start if isinstance(start, str) else np.asarray(start).tolist(),
-                  "max_map_retries": max_map_retries, "max_fixation_retries": max_fixation_retries,
-                  "exclude_radius_rad": exclude_radius,
-                  "clearance_rad": clearance, "complete_fraction": complete_fraction, "k4": float(k4),
-                  "min_new_cells": min_new_cells, "unproductive_radius_rad": unproductive_radius,
-                  **merge_filter,
-                  "fixation_options": fixation_options, "stereo_options": stereo_options,
-                  "unmapped_per": unmapped_per}
-    half_width = stereo_options.get("half_width", 6)
+    settings = _settings(calibration, fixations=fixations, mode=mode, field=field, start=start, weights=weights,
+                         selection=selection, merge_filter=merge_filter, fixation_options=fixation_options,
+                         stereo_options=stereo_options)
+    current_map = _starting_map(surface_map)
+    state = ScanState(surface_map=current_map, searched=np.zeros(current_map.shape, bool),
+                      stereo_f_number=device.state.f_number)
     run = Reconstruction(maps=[], log=pd.DataFrame(columns=list(LOG_COLUMNS)),
                          occlusions=pd.DataFrame(columns=list(OCCLUSION_COLUMNS)), records=[], surfaces=[],
                          predictions=[], choices=[], map_checks=[], first_fixation_home=None,
-                         stop_reason=f"{fixations} fixation(s) done", parameters=parameters)
-    rows, occlusion_rows = [], []
-    # every stereo pair and its focus grids use the aperture the head started with (fixation
-    # and the map check stop down to f/2.8 at 105 mm and leave the aperture there)
-    stereo_f_number = device.state.f_number
-    current = None                        # Pi, the current fixation point
-    excluded: list = []                   # directions tried once (targets and fixation points)
-    excluded_radii: list = []             # their exclusion radii (wider round unproductive fixations)
-    searched = np.zeros(current_map.shape, bool)
-    last_pair = None                      # (row, left_cam2home, right_cam2home, zoom) of the last stereo pair
-
-    bar = tqdm(total=fixations, desc=f"reconstruct ({mode})", unit="fixation", disable=not progress,
+                         stop_reason=f"{settings.fixations} fixation(s) done", parameters=_parameters(settings))
+    bar = tqdm(total=settings.fixations, desc=f"reconstruct ({mode})", unit="fixation", disable=not progress,
                file=sys.stderr, leave=True)
     try:
-        for k in range(1, fixations + 1):
-            t0 = time.perf_counter()
-            frames0 = device.frames_grabbed
-            row = _empty_row(k)
-            stop = False
-            row_checks: list = []
-            for fixation_try in range(1 + (max_fixation_retries if k > 1 else 0)):
-                prediction = choice = None
-                target = None
-                if k == 1:
-                    target = start
-                    row["target_source"] = "left_centre" if isinstance(start, str) else "given"
-                else:
-                    if field_mapped_fraction(current_map, bounds) >= complete_fraction:
-                        run.stop_reason = f"the field of interest is mapped ({complete_fraction:.0%} of its cells)"
-                        stop = True
-                        break
-                    # Step 1: the occlusion regions of Figure 3, seen from the last stereo pair, and the
-                    # directions stereo searched in vain are not chosen; then the minimum of f(P)
-                    if last_pair is not None:
-                        prediction = predict_occlusion(current_map, *last_pair[1:])
-                    avoid = searched & ~current_map.mapped
-                    row["cells_searched"] = int(np.count_nonzero(avoid))
-                    if prediction is not None:
-                        row["cells_occluded"] = int(np.count_nonzero(prediction.occluded))
-                        avoid |= prediction.occluded
-                    this_step = step
-                    for selection in range(1, max_map_retries + 2):
-                        choice = select_target(current_map, current, run.first_fixation_home, k1=k1, k2=k2, k3=k3,
-                                               step=this_step, field=bounds, occlusion=avoid,
-                                               exclude_home=np.array(excluded) if excluded else None,
-                                               exclude_radius=np.array(excluded_radii) if excluded else exclude_radius,
-                                               k4=k4, unmapped_per=unmapped_per)
-                        if not choice:
-                            break
-                        _fill_choice(row, choice, this_step, selection)
-                        _fill_target(row, choice.target_home)
-                        try:
-                            check = map_occlusion_check(device, calibration, current_map, choice.target_home,
-                                                        clearance=clearance, focus_options=focus_options)
-                        except MotorLimitError:
-                            excluded.append(np.asarray(choice.target_home, float))
-                            excluded_radii.append(exclude_radius)
-                            continue
-                        row_checks.append(check)
-                        row["frames_map_check"] += check.frames
-                        if not check.blocked:
-                            # fixate the surface the left camera found there (its focus range)
-                            target = check.seen_point_home if check.seen_point_home is not None else choice.target_home
-                            break
-                        # Section 6.3: the map shows the point hidden before the right camera is
-                        # focused; exclude it and rotate further past the edge
-                        row["occlusions_map"] += 1
-                        occlusion_rows.append(_occlusion_row(k, "map", check.blocked_side, check.occluded_point_home,
-                                                             check.blocking_point_home, choice.target_home))
-                        excluded.append(np.asarray(choice.target_home, float))
-                        excluded_radii.append(exclude_radius)
-                        # (select_target accepts steps up to 20 deg; the hidden target is excluded anyway)
-                        this_step = min(this_step + step, math.radians(20.0))
-                    if target is None:
-                        if row_checks or row["occlusions_map"]:
-                            row["reason"] = (f"no target visible to both cameras: the map hid {row['occlusions_map']} "
-                                             f"target(s) in {max_map_retries + 1} selection(s)")
-                        else:
-                            run.stop_reason = f"no target left: {choice.reason if choice is not None else 'none'}"
-                            stop = True
-                            break
-                record = None
-                if target is not None:
-                    # Step 2: exploratory fixation (focus, vergence, occlusion by focus, registration)
-                    try:
-                        record = fixmod.fixate(device, target, calibration, **fixation_options)
-                    except MotorLimitError as e:
-                        row["reason"] = f"fixation target past the travel limits: {e}"
-                if record is not None and record.success or target is None:
-                    break
-                # the fixation failed: the target and the point reached are not chosen again, and
-                # another target is selected for this fixation (its frames count here)
-                row["fixation_retries"] = fixation_try + 1
-                for P in (choice.target_home if choice else None,
-                          record.fixation_point_home if record is not None else None):
-                    if P is not None and np.all(np.isfinite(P)):
-                        excluded.append(np.asarray(P, float))
-                        excluded_radii.append(exclude_radius)
-            if stop:
+        for k in range(1, settings.fixations + 1):
+            step = FixationStep(k=k, row=_empty_row(k), t0=time.perf_counter(), frames0=device.frames_grabbed)
+            stop_reason = _select_and_fixate(device, calibration, settings, state, step)     # steps 1 and 2
+            if stop_reason:
+                run.stop_reason = stop_reason
                 break
-            surface = None
-            if record is not None:
-                _fill_record(row, record)
-                if k == 1 and record.initial_target_home is not None:
-                    _fill_target(row, record.initial_target_home)
-                for occ in record.occlusions:
-                    occlusion_rows.append(_occlusion_row(k, "focus", occ.blocked_side, occ.occluded_point_home,
-                                                         occ.blocking_point_home, occ.occluded_point_home))
-            if record is not None and record.success:
-                current = np.asarray(record.fixation_point_home, float)
-                if run.first_fixation_home is None:
-                    run.first_fixation_home = current.copy()
-                # Step 3: local surface estimation (focus grid, seeded stereo), then merge
-                frames_s = device.frames_grabbed
-                device.move(f_number=stereo_f_number)
-                surface = estimate_local_surface(device, calibration, fixation_point_home=current, mode=mode,
-                                                 **stereo_options)
-                row["frames_stereo"] = device.frames_grabbed - frames_s
-                row["stereo_valid_fraction"] = surface.valid_fraction
-                row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
-                keep, confidence = reliable_stereo_points(surface, **merge_filter)
-                row["patch_points"] = int(np.count_nonzero(keep))
-                if keep.any():
-                    report = current_map.add_patch(_patch(surface, confidence, fixation=k - 1))
-                    row.update(cells_new=report.n_new, cells_merged=report.n_merged,
-                               cells_replaced=report.n_replaced, cells_rejected=report.n_rejected)
-                searched |= searched_without_estimate(surface, keep, current_map, half_width=half_width)
-                last_pair = (k - 1, surface.left_cam2home, camera2home(surface.state, "right"), surface.state.zoom)
-            # a direction tried once is not chosen again: neither the target nor the point fixated
-            for P in (choice.target_home if choice else None,
-                      record.fixation_point_home if record is not None else None):
-                if P is not None and np.all(np.isfinite(P)):
-                    excluded.append(np.asarray(P, float))
-                    excluded_radii.append(exclude_radius)
-            # an unproductive fixation (few new cells, or none): the map's border does not extend
-            # there, so the neighbourhood of its border point and target is left for good and the
-            # scan moves on outward (Section 6.3: "incrementally building up the global surface map")
-            if k > 1 and choice and row["cells_new"] < min_new_cells:
-                row["unproductive"] = True
-                for P in (choice.border_point_home, choice.target_home,
-                          record.fixation_point_home if record is not None else None):
-                    if P is None or not np.all(np.isfinite(P)):
-                        continue
-                    excluded.append(np.asarray(P, float))
-                    excluded_radii.append(unproductive_radius)
-            row["occlusion_detected_by"] = "+".join(
-                how for how, n in (("focus", row["occlusions_focus"]), ("map", row["occlusions_map"])) if n)
-            row["map_cells"] = current_map.n_mapped
-            row["field_mapped_fraction"] = field_mapped_fraction(current_map, bounds)
-            row["frames"] = device.frames_grabbed - frames0
-            row["seconds"] = time.perf_counter() - t0
-            rows.append(row)
-            run.maps.append(current_map.copy())
-            run.records.append(record)
-            run.surfaces.append(surface)
-            run.predictions.append(prediction)
-            run.prediction_rows.append(last_pair[0] if prediction is not None else None)
-            run.choices.append(choice)
-            run.map_checks.append(row_checks)
+            _log_fixation(state, step)
+            if step.record is not None and step.record.success:
+                estimate_and_merge(device, calibration, settings, state, step)               # step 3
+            leave_tried_directions(settings, state, step)
+            _close_row(device, settings, state, step, run)
             bar.update(1)
-            bar.set_postfix_str(f"mapped {row['field_mapped_fraction']:.0%} of the field")
-            if run.first_fixation_home is None:
-                run.stop_reason = f"the first fixation failed: {row['reason']}"
+            bar.set_postfix_str(f"mapped {step.row['field_mapped_fraction']:.0%} of the field")
+            if state.first_fixation_home is None:
+                run.stop_reason = f"the first fixation failed: {step.row['reason']}"
                 break
     finally:
         bar.close()
-    run.log = pd.DataFrame(rows, columns=list(LOG_COLUMNS))
-    run.occlusions = pd.DataFrame(occlusion_rows, columns=list(OCCLUSION_COLUMNS))
+    run.log = pd.DataFrame(state.rows, columns=list(LOG_COLUMNS))
+    run.occlusions = pd.DataFrame(state.occlusion_rows, columns=list(OCCLUSION_COLUMNS))
     return run

@@ -318,8 +318,8 @@ _EPILOG = "Exit status: 0 on success, 2 for bad options (nothing is written), 1 
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    from vsrlib.observer.loop import DEFAULT_K4, MODES
-    from vsrlib.observer.select.targets import DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD
+    from vsrlib.observer.loop import MODES
+    from vsrlib.observer.select.targets import DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_K4
 
     p.add_argument("--scene", type=Path, default=Path("scenes/lab.toml"),
                    help="scene file (TOML) to reconstruct (default: scenes/lab.toml)")
@@ -380,12 +380,19 @@ def _fail(message: str) -> int:
     return 2
 
 
-def run(args) -> int:
-    """Run the ``reconstruct`` command from parsed arguments; returns the exit status."""
+def _check_arguments(args):
+    """Every check of the command's options before anything is written.
+
+    Returns
+    -------
+    tuple or int
+        (scene_path, scene, out, weights, calibration, calibration_source), or the exit
+        status 2 after printing the error.
+    """
     from vsrlib.observer.cues.calibration import CalibrationError, LensCalibration
+    from vsrlib.observer.select.targets import TargetWeights
     from vsrlib.world.scene import SceneError, load_scene
 
-    # ---- every check before anything is written
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         return _fail(f"--scene {str(scene_path)!r}: no such scene file")
@@ -396,8 +403,10 @@ def run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _fail(f"--out {str(out)!r} is a file, not a folder")
-    if args.k1 == args.k2 == args.k3 == 0:
-        return _fail("--k1, --k2 and --k3 are all zero: f(P) would not rank the candidates")
+    try:
+        weights = TargetWeights(k1=args.k1, k2=args.k2, k3=args.k3, k4=args.k4)
+    except (TypeError, ValueError) as e:
+        return _fail(f"--k1, --k2, --k3, --k4: {e}")
     calibration = None
     calibration_source = "calibrated by the command (Section 6.1)"
     cal_path = args.calibration if args.calibration is not None else (DEFAULT_CALIBRATION if
@@ -408,44 +417,60 @@ def run(args) -> int:
         except (FileNotFoundError, CalibrationError) as e:
             return _fail(f"--calibration: {e}")
         calibration_source = str(cal_path)
+    return scene_path, scene, out, weights, calibration, calibration_source
 
-    # ---- the run
-    from vsrlib.evaluate.fixation import calibrate_for_fixation
-    from vsrlib.observer.loop import reconstruct
-    from vsrlib.world.render import VirtualHead
 
-    if calibration is None:
-        calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)
-    world = VirtualHead(scene, seed=args.seed)
-    rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, k1=args.k1, k2=args.k2,
-                      k3=args.k3, k4=args.k4,
-                      step=None if args.step_deg is None else math.radians(args.step_deg),
-                      progress=not args.no_progress)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
-        metrics = write_reconstruction(world, rec, tmp, scene=scene, pyvista=not args.quick, extra_metrics={
-            "seed": args.seed, "scene": str(scene_path), "quick": bool(args.quick),
-            "calibration_source": calibration_source})
-        old = None
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-            out.replace(old / out.name)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)          # mkdtemp makes an owner-only folder
-        tmp.replace(out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+def _move_into_place(tmp: Path, out: Path) -> None:
+    """Replace ``out`` by the finished folder ``tmp`` (the old one is removed last)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+        out.replace(old / out.name)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)          # mkdtemp makes an owner-only folder
+    tmp.replace(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _print_summary(metrics: dict, rec, out: Path) -> None:
     print(f"{metrics['fixations']} fixation(s) ({metrics['successful_fixations']} successful, order: "
           f"{', '.join(o or '-' for o in metrics['fixation_order'])}); {rec.stop_reason}")
     print(f"map: {metrics['map_cells']} cells, mean |rel. error| {100 * metrics['mean_abs_rel_error']:.3f} %, "
           f"gross {100 * metrics['gross_error_fraction']:.3f} %, coverage {100 * metrics['coverage']:.1f} % of "
           f"the field; occlusion predicted from the map: {metrics['occlusion_predicted_from_map']}")
     print(f"written to {out}")
+
+
+def run(args) -> int:
+    """Run the ``reconstruct`` command from parsed arguments; returns the exit status."""
+    checked = _check_arguments(args)
+    if isinstance(checked, int):
+        return checked
+    scene_path, scene, out, weights, calibration, calibration_source = checked
+
+    from vsrlib.evaluate.fixation import calibrate_for_fixation
+    from vsrlib.observer.loop import SelectionOptions, reconstruct
+    from vsrlib.world.render import VirtualHead
+
+    if calibration is None:
+        calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)
+    world = VirtualHead(scene, seed=args.seed)
+    selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
+    rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
+                      selection=selection, progress=not args.no_progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        metrics = write_reconstruction(world, rec, tmp, scene=scene, pyvista=not args.quick, extra_metrics={
+            "seed": args.seed, "scene": str(scene_path), "quick": bool(args.quick),
+            "calibration_source": calibration_source})
+        _move_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _print_summary(metrics, rec, out)
     return 0
 
 

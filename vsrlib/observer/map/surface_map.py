@@ -1389,12 +1389,12 @@ def line_of_sight_blocked(surface_map: SurfaceMap, P_home, viewpoint, *, angular
     radius = surface_map.resolution if angular_radius is None else _positive_float("angular_radius", angular_radius)
     depth_margin = _positive_float("depth_margin", depth_margin, allow_zero=True)
     min_points = _positive_int("min_points", min_points)
-    blocked = _count_occluders(surface_map.to_point_cloud(), Q, V, radius, depth_margin) >= min_points
+    blocked = count_occluders(surface_map.to_point_cloud(), Q, V, radius, depth_margin) >= min_points
     return bool(blocked[0]) if single else blocked
 
 
-def _count_occluders(cloud: np.ndarray, Q: np.ndarray, V: np.ndarray, radius: float, depth_margin: float):
-    """Per point of Q (M, 3): map points within ``radius`` of its line of sight from V, nearer."""
+def count_occluders(cloud: np.ndarray, Q: np.ndarray, V: np.ndarray, radius: float, depth_margin: float):
+    """Per point of Q (M, 3), m: map points (cloud) within ``radius`` (rad) of its line of sight from V, nearer."""
     M = cloud - V
     dist_m = np.linalg.norm(M, axis=1)
     U = M / np.where(dist_m > 0, dist_m, 1.0)[:, None]

@@ -44,12 +44,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsrlib.common import head as _head
-from vsrlib.observer.map.surface_map import (OcclusionPrediction, RangePrediction, SurfaceMap, _count_occluders, check_field,
-                          directions_from_angles)
+from vsrlib.common.validate import check_number, check_point3
+from vsrlib.observer.map.surface_map import (OcclusionPrediction, RangePrediction, SurfaceMap, check_field,
+                                             count_occluders, directions_from_angles)
 
-__all__ = ["DEFAULT_K1_PER_M", "DEFAULT_K2_PER_RAD", "DEFAULT_K3_PER_RAD", "DEFAULT_STEP_RAD",
-           "WIDE_VIEW_HALF_WIDTH_RAD", "TargetChoice", "select_target", "angle_between", "symmetric_fixation",
-           "unmapped_view_fraction"]
+__all__ = ["DEFAULT_K1_PER_M", "DEFAULT_K2_PER_RAD", "DEFAULT_K3_PER_RAD", "DEFAULT_K4", "DEFAULT_STEP_RAD",
+           "WIDE_VIEW_HALF_WIDTH_RAD", "TargetWeights", "TargetChoice", "select_target", "angle_between",
+           "symmetric_fixation", "unmapped_view_fraction"]
 
 DEFAULT_K1_PER_M = 1.0
 """Default weight of the range term (1/m)."""
@@ -62,6 +63,12 @@ The paper gives no values. With these, 0.1 m of range is worth about 6 deg of an
 from the first fixation point or 11 deg from the current one: nearer surfaces come
 first, and among surfaces at similar range the map grows outward from its start.
 """
+DEFAULT_K4 = 2.0
+"""Default weight (dimensionless) of the criterion-8 term k4 (1 - U) that the loop adds to f
+for ranking (:class:`TargetWeights`; :func:`select_target` alone defaults to 0, the
+paper's f): a view with 10 % more unknown in-field directions is worth 0.2 m of range (or
+11 deg of angle from the first fixation point), so the range term still orders near
+surfaces first among views of similar promise."""
 DEFAULT_STEP_RAD = math.radians(1.0)
 """Default step past the border for the new viewing direction (rad), Section 6.3."""
 
@@ -70,6 +77,56 @@ WIDE_VIEW_HALF_WIDTH_RAD = math.atan(256.0 / 1358.0)
 512 px sensor at a focal length of 1358 px. The local surface is estimated at 17.5 mm,
 so this is the half-width of the region a fixation can map (criterion 8 of Section 4.1.2).
 """
+
+
+
+@dataclass(frozen=True)
+class TargetWeights:
+    """The weights of f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) and of criterion 8 (Section 4.1.2).
+
+    Checked on creation: every weight a finite number >= 0, and k1, k2, k3 not all zero.
+
+    Attributes
+    ----------
+    k1 : float, 1/m
+        Weight of the range R(P) of a border point.
+    k2 : float, 1/rad
+        Weight of the angle A(P, Pi) from the current fixation point.
+    k3 : float, 1/rad
+        Weight of the angle A(P, P0) from the first fixation point.
+    k4 : float, dimensionless
+        Weight of criterion 8 ("uncover as much as possible of the currently unknown part
+        of the visual field"): candidates are ranked by f + k4 (1 - U), U the unmapped
+        share of the in-field directions in the view at 17.5 mm about the new viewing
+        direction (:func:`unmapped_view_fraction`); 0 ranks by f alone.
+
+    Raises
+    ------
+    TypeError, ValueError
+        A weight that is not a number, is negative or not finite; k1 = k2 = k3 = 0.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2 (criteria 1, 6, 7, 8) and
+       5 (step 1).
+    """
+
+    k1: float = DEFAULT_K1_PER_M
+    k2: float = DEFAULT_K2_PER_RAD
+    k3: float = DEFAULT_K3_PER_RAD
+    k4: float = DEFAULT_K4
+
+    def __post_init__(self):
+        for name in ("k1", "k2", "k3", "k4"):
+            object.__setattr__(self, name, check_number(name, getattr(self, name), lo=0.0))
+        if self.k1 == self.k2 == self.k3 == 0:
+            raise ValueError("k1, k2 and k3 are all zero: f(P) would not rank the candidates")
+
+    @property
+    def f_weights(self) -> tuple[float, float, float]:
+        """(k1, k2, k3), the weights of the paper's f."""
+        return (self.k1, self.k2, self.k3)
+
 
 SKIP_REASONS = ("limits", "field", "extent", "mapped", "occluded", "excluded", "extrapolation", "line_of_sight")
 
@@ -291,22 +348,168 @@ def _optic_points(pan: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
     return R @ np.array([-half, 0.0, 0.0]), R @ np.array([half, 0.0, 0.0])
 
 
-def _weight(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite weight >= 0, got {value!r}")
-    return value
-
-
-def _point(name: str, value) -> np.ndarray:
-    P = np.asarray(value, dtype=float) if value is not None else None
-    if P is None or P.shape != (3,) or not np.all(np.isfinite(P)):
-        raise ValueError(f"{name} must be a finite 3-D point (3,) in the home frame (m), got {value!r}")
+def _direction_point(name: str, value) -> np.ndarray:
+    """A finite home-frame point (3,), m, away from the platform centre (it needs a direction)."""
+    P = check_point3(name, value)
     if np.linalg.norm(P) == 0:
         raise ValueError(f"{name} is at the platform centre: it has no direction")
     return P
+
+
+def _check_step(step) -> float:
+    if isinstance(step, bool) or not isinstance(step, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(step) or not 0 < step <= math.radians(20.0):
+        raise ValueError(f"step must be an angle in rad, 0 < step <= 20 deg (0.349 rad), got {step!r}")
+    return step
+
+
+def _occlusion_mask(occlusion, surface_map: SurfaceMap) -> np.ndarray | None:
+    """The occluded cells (n_el, n_az) bool of an OcclusionPrediction or a mask, or None."""
+    if occlusion is None:
+        return None
+    occluded = occlusion.occluded if isinstance(occlusion, OcclusionPrediction) else np.asarray(occlusion)
+    if occluded.shape != surface_map.shape or occluded.dtype != bool:
+        raise ValueError(f"occlusion must be an OcclusionPrediction or a bool array of the map's shape "
+                         f"{surface_map.shape}, got {occluded.dtype} {occluded.shape}")
+    return occluded
+
+
+def _exclusions(exclude_home, exclude_radius) -> tuple[np.ndarray | None, np.ndarray]:
+    """Unit directions (M, 3) of the excluded points (or None) and their radii (rad), checked."""
+    exclude_dirs = None
+    if exclude_home is not None:
+        E = np.asarray(exclude_home, float).reshape(-1, 3) if np.size(exclude_home) else np.zeros((0, 3))
+        if not np.all(np.isfinite(E)):
+            raise ValueError("exclude_home must hold finite points (M, 3)")
+        exclude_dirs = E / np.maximum(np.linalg.norm(E, axis=1), 1e-12)[:, None]
+    radii = np.asarray(exclude_radius, float)
+    if radii.ndim > 1 or not np.all(np.isfinite(radii)) or np.any(radii < 0) or np.any(radii > math.pi) or (
+            radii.ndim == 1 and (exclude_dirs is None or radii.size != len(exclude_dirs))):
+        raise ValueError(f"exclude_radius must be an angle in rad (0..pi), or one per exclude_home point, "
+                         f"got {exclude_radius!r}")
+    return exclude_dirs, radii
+
+
+def _skip_rules(surface_map: SurfaceMap, border, az_t: np.ndarray, el_t: np.ndarray, *, bounds, occluded,
+                exclude_dirs, radii) -> tuple[dict, np.ndarray]:
+    """The direction filters on the step-out directions, applied in the order of :data:`SKIP_REASONS`.
+
+    Returns the count of candidates each rule dropped (a candidate counts for the first
+    rule it fails; the rules of the later checks start at 0) and the indices of those left.
+    """
+    n_border = len(border)
+    rows, cols, inside = surface_map.cell_index(az_t, el_t)
+    fails = {
+        "limits": (np.abs(az_t) > _head.PAN_LIMIT_RAD) | (np.abs(el_t) > _head.TILT_LIMIT_RAD),
+        "field": (np.zeros(n_border, bool) if bounds is None else
+                  (az_t < bounds[0]) | (az_t > bounds[1]) | (el_t < bounds[2]) | (el_t > bounds[3])),
+        "extent": ~inside,
+        "mapped": inside & (border.filled[rows, cols] | surface_map.mapped[rows, cols]),
+        "occluded": inside & (occluded[rows, cols] if occluded is not None else False),
+        "excluded": np.zeros(n_border, bool),
+    }
+    if exclude_dirs is not None and len(exclude_dirs):
+        d = directions_from_angles(az_t, el_t)
+        fails["excluded"] = np.any(d @ exclude_dirs.T >= np.cos(radii), axis=1)
+    skipped = dict.fromkeys(SKIP_REASONS, 0)
+    alive = np.ones(n_border, bool)
+    for reason, bad in fails.items():
+        hit = alive & bad
+        skipped[reason] = int(np.count_nonzero(hit))
+        alive &= ~hit
+    return skipped, np.flatnonzero(alive)
+
+
+def _criterion(P: np.ndarray, Pi: np.ndarray, P0: np.ndarray, weights: TargetWeights):
+    """R(P), A(P, Pi), A(P, P0) and f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) for border points P (N, 3)."""
+    R = np.linalg.norm(P, axis=1)
+    A_i = angle_between(P, Pi)
+    A_0 = angle_between(P, P0)
+    return R, A_i, A_0, weights.k1 * R + weights.k2 * A_i + weights.k3 * A_0
+
+
+def _unmapped_term(surface_map: SurfaceMap, az_t, el_t, valid, weights: TargetWeights, *, bounds, occluded,
+                   view_half_width: float, unmapped_per: str) -> tuple[np.ndarray, np.ndarray]:
+    """Criterion 8: U(T) of the valid candidates' views (NaN elsewhere) and k4 (1 - U(T))."""
+    U = np.full(len(az_t), math.nan)
+    term_u = np.zeros(len(az_t))
+    if weights.k4 > 0 and valid.size:
+        U[valid] = unmapped_view_fraction(surface_map, az_t[valid], el_t[valid], half_width=view_half_width,
+                                          field=bounds, per=unmapped_per,
+                                          exclude=occluded if unmapped_per == "view" else None)
+        term_u[valid] = weights.k4 * (1.0 - U[valid])
+    return U, term_u
+
+
+def _hidden_from_a_camera(cloud: np.ndarray, target: np.ndarray, pan: float, tilt: float, resolution: float) -> bool:
+    """Whether the map hides ``target`` from either camera at the pan and tilt that fixate it."""
+    left_o, right_o = _optic_points(pan, tilt)
+    counts = [count_occluders(cloud, target[None], o, resolution, 0.05)[0] for o in (left_o, right_o)]
+    return max(counts) >= 2      # the defaults of line_of_sight_blocked
+
+
+def _first_passing(surface_map: SurfaceMap, border, order: np.ndarray, az_t, el_t, skipped: dict, *,
+                   max_tries: int, check_line_of_sight: bool):
+    """The first candidate, in ``order``, whose extrapolated target passes the head and map checks.
+
+    The range past the border extends the border point's own surface (Section 6.3: "this
+    surface extends smoothly"); a target is refused where the map extrapolates no range,
+    past the vergence limit, or (with ``check_line_of_sight``) where the map hides it from
+    a camera. ``skipped`` is counted up in place.
+
+    Returns
+    -------
+    chosen : tuple or None
+        (index, target (3,), pan, tilt, vergence, extrapolation method).
+    tried : int
+    """
+    tried = 0
+    cloud = surface_map.to_point_cloud() if check_line_of_sight else None
+    for s in range(0, min(order.size, max_tries), 32):
+        batch = order[s:min(s + 32, max_tries)]
+        pred = surface_map.predict_range(az_t[batch], el_t[batch], seed_cells=(border.rows[batch], border.cols[batch]),
+                                         full_output=True)
+        for j, idx in enumerate(batch):
+            tried += 1
+            r = pred.range[j]
+            if not np.isfinite(r) or r <= 0:
+                skipped["extrapolation"] += 1
+                continue
+            target = pred.points_home[j]
+            pan, tilt, vergence = symmetric_fixation(target)
+            if vergence > _head.VERGENCE_LIMIT_RAD:
+                skipped["limits"] += 1
+                continue
+            if check_line_of_sight and _hidden_from_a_camera(cloud, target, pan, tilt, surface_map.resolution):
+                skipped["line_of_sight"] += 1
+                continue
+            return (idx, target, pan, tilt, vergence, RangePrediction.METHODS[int(pred.method[j])]), tried
+    return None, tried
+
+
+def _no_choice_reason(n_valid: int, tried: int, max_tries: int) -> str:
+    if n_valid == 0:
+        return "no candidate left: every border direction is mapped, occluded, excluded or past the limits"
+    if tried >= max_tries and tried < n_valid:
+        return f"no candidate passed among the {max_tries} best (max_tries)"
+    return "no candidate left: extrapolation failed or the map hides every target"
+
+
+def _chosen_target(chosen: tuple, border, criterion: tuple, U: np.ndarray, term_u: np.ndarray,
+                   weights: TargetWeights, common: dict) -> TargetChoice:
+    """The TargetChoice of the chosen candidate, with the terms of f and of criterion 8."""
+    idx, target, pan, tilt, vergence, method = chosen
+    R, A_i, A_0, _ = criterion
+    terms = (weights.k1 * R[idx], weights.k2 * A_i[idx], weights.k3 * A_0[idx])
+    return TargetChoice(
+        found=True, reason=f"minimum of f on the border ({method} extrapolation)", target_home=target,
+        target_azimuth=pan, target_elevation=tilt, target_range=float(np.linalg.norm(target)), vergence=vergence,
+        prediction_method=method, border_point_home=border.points_home[idx].copy(),
+        border_azimuth=float(border.azimuth[idx]), border_elevation=float(border.elevation[idx]),
+        outward=border.outward[idx].copy(), range_m=float(R[idx]), angle_current_rad=float(A_i[idx]),
+        angle_first_rad=float(A_0[idx]), terms=tuple(float(t) for t in terms), f=float(sum(terms)),
+        unmapped_fraction=float(U[idx]), term_unmapped=float(term_u[idx]),
+        score=float(sum(terms) + term_u[idx]), **common)
 
 
 def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation_home, *,
@@ -316,6 +519,13 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
                   min_region_cells: int = 10, max_tries: int = 200, k4: float = 0.0,
                   view_half_width: float = WIDE_VIEW_HALF_WIDTH_RAD, unmapped_per: str = "field") -> TargetChoice:
     """Choose the next target on the border of the map (Sections 4.1.2 and 5, step 1).
+
+    The steps: the candidates are the map's border cells, each stepped ``step`` past the
+    border (:meth:`SurfaceMap.border`); the skip rules drop step-out directions past the
+    limits, outside the field or the grid, mapped, occluded or excluded; the criterion
+    f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) (+ k4 (1 - U(T)), criterion 8) ranks the
+    rest; and the first in that order whose range the map extrapolates, within the
+    vergence limit and not hidden by the map from a camera, is the choice.
 
     Parameters
     ----------
@@ -330,7 +540,7 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
     k2 : float, 1/rad
         Weight of A(P, Pi).
     k3 : float, 1/rad
-        Weight of A(P, P0). All weights >= 0, not all zero.
+        Weight of A(P, P0). All weights >= 0, not all zero (checked by :class:`TargetWeights`).
     step : float, rad
         How far past the border point (along its outward direction on the
         direction grid) the new viewing direction lies; about 1 deg in the paper.
@@ -389,133 +599,35 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
     """
     if not isinstance(surface_map, SurfaceMap):
         raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
-    Pi = _point("current_fixation_home", current_fixation_home)
-    P0 = _point("first_fixation_home", first_fixation_home)
-    k1, k2, k3 = _weight("k1", k1), _weight("k2", k2), _weight("k3", k3)
-    if k1 == k2 == k3 == 0:
-        raise ValueError("k1, k2 and k3 are all zero: f(P) would not rank the candidates")
-    if isinstance(step, bool) or not isinstance(step, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(step) or not 0 < step <= math.radians(20.0):
-        raise ValueError(f"step must be an angle in rad, 0 < step <= 20 deg (0.349 rad), got {step!r}")
+    Pi = _direction_point("current_fixation_home", current_fixation_home)
+    P0 = _direction_point("first_fixation_home", first_fixation_home)
+    weights = TargetWeights(k1=k1, k2=k2, k3=k3, k4=k4)
+    step = _check_step(step)
     bounds = check_field(field) if field is not None else None
-    occluded = None
-    if occlusion is not None:
-        occluded = occlusion.occluded if isinstance(occlusion, OcclusionPrediction) else np.asarray(occlusion)
-        if occluded.shape != surface_map.shape or occluded.dtype != bool:
-            raise ValueError(f"occlusion must be an OcclusionPrediction or a bool array of the map's shape "
-                             f"{surface_map.shape}, got {occluded.dtype} {occluded.shape}")
-    k4 = _weight("k4", k4)
-    exclude_dirs = None
-    if exclude_home is not None:
-        E = np.asarray(exclude_home, float).reshape(-1, 3) if np.size(exclude_home) else np.zeros((0, 3))
-        if not np.all(np.isfinite(E)):
-            raise ValueError("exclude_home must hold finite points (M, 3)")
-        exclude_dirs = E / np.maximum(np.linalg.norm(E, axis=1), 1e-12)[:, None]
-    radii = np.asarray(exclude_radius, float)
-    if radii.ndim > 1 or not np.all(np.isfinite(radii)) or np.any(radii < 0) or np.any(radii > math.pi) or (
-            radii.ndim == 1 and (exclude_dirs is None or radii.size != len(exclude_dirs))):
-        raise ValueError(f"exclude_radius must be an angle in rad (0..pi), or one per exclude_home point, "
-                         f"got {exclude_radius!r}")
-    if isinstance(max_tries, bool) or not isinstance(max_tries, (int, np.integer)) or max_tries < 1:
-        raise ValueError(f"max_tries must be an integer >= 1, got {max_tries!r}")
-    weights = (k1, k2, k3)
+    occluded = _occlusion_mask(occlusion, surface_map)
+    exclude_dirs, radii = _exclusions(exclude_home, exclude_radius)
+    max_tries = check_number("max_tries", max_tries, lo=1, integer=True)
 
     border = surface_map.border(min_hole_cells=min_hole_cells, min_region_cells=min_region_cells)
-    n_border = len(border)
-    if n_border == 0:
+    if len(border) == 0:
         reason = ("map is empty: no border to extend" if surface_map.n_mapped == 0
                   else "map complete: no border cell next to an unmapped region")
-        return TargetChoice(found=False, reason=reason, weights=weights)
-
+        return TargetChoice(found=False, reason=reason, weights=weights.f_weights)
+    # the candidates: each border cell stepped past the border along its outward direction
     az_t = border.azimuth + step * border.outward[:, 0]
     el_t = border.elevation + step * border.outward[:, 1]
-    rows, cols, inside = surface_map.cell_index(az_t, el_t)
-    fails = {
-        "limits": (np.abs(az_t) > _head.PAN_LIMIT_RAD) | (np.abs(el_t) > _head.TILT_LIMIT_RAD),
-        "field": (np.zeros(n_border, bool) if bounds is None else
-                  (az_t < bounds[0]) | (az_t > bounds[1]) | (el_t < bounds[2]) | (el_t > bounds[3])),
-        "extent": ~inside,
-        "mapped": inside & (border.filled[rows, cols] | surface_map.mapped[rows, cols]),
-        "occluded": inside & (occluded[rows, cols] if occluded is not None else False),
-        "excluded": np.zeros(n_border, bool),
-    }
-    if exclude_dirs is not None and len(exclude_dirs):
-        d = directions_from_angles(az_t, el_t)
-        fails["excluded"] = np.any(d @ exclude_dirs.T >= np.cos(radii), axis=1)
-    skipped = dict.fromkeys(SKIP_REASONS, 0)
-    alive = np.ones(n_border, bool)
-    for reason, bad in fails.items():
-        hit = alive & bad
-        skipped[reason] = int(np.count_nonzero(hit))
-        alive &= ~hit
-    valid = np.flatnonzero(alive)
-
-    P = border.points_home
-    R = np.linalg.norm(P, axis=1)
-    A_i = angle_between(P, Pi)
-    A_0 = angle_between(P, P0)
-    f = k1 * R + k2 * A_i + k3 * A_0
-    # criterion 8: prefer views holding more of the unknown part of the field
-    U = np.full(n_border, math.nan)
-    term_u = np.zeros(n_border)
-    if k4 > 0 and valid.size:
-        U[valid] = unmapped_view_fraction(surface_map, az_t[valid], el_t[valid], half_width=view_half_width,
-                                          field=bounds, per=unmapped_per,
-                                          exclude=occluded if unmapped_per == "view" else None)
-        term_u[valid] = k4 * (1.0 - U[valid])
-    score = f + term_u
+    skipped, valid = _skip_rules(surface_map, border, az_t, el_t, bounds=bounds, occluded=occluded,
+                                 exclude_dirs=exclude_dirs, radii=radii)
+    criterion = _criterion(border.points_home, Pi, P0, weights)
+    U, term_u = _unmapped_term(surface_map, az_t, el_t, valid, weights, bounds=bounds, occluded=occluded,
+                               view_half_width=view_half_width, unmapped_per=unmapped_per)
+    score = criterion[3] + term_u
     # ties broken by grid order so the choice is deterministic
     order = valid[np.lexsort((border.rows[valid] * surface_map.shape[1] + border.cols[valid], score[valid]))]
-
-    tried = 0
-    chosen = None
-    cloud = surface_map.to_point_cloud() if check_line_of_sight else None
-    for s in range(0, min(order.size, max_tries), 32):
-        batch = order[s:min(s + 32, max_tries)]
-        # extend the border point's own surface (Section 6.3: "this surface extends smoothly")
-        pred = surface_map.predict_range(az_t[batch], el_t[batch], seed_cells=(border.rows[batch], border.cols[batch]),
-                                         full_output=True)
-        for j, idx in enumerate(batch):
-            tried += 1
-            r = pred.range[j]
-            if not np.isfinite(r) or r <= 0:
-                skipped["extrapolation"] += 1
-                continue
-            target = pred.points_home[j]
-            pan, tilt, vergence = symmetric_fixation(target)
-            if vergence > _head.VERGENCE_LIMIT_RAD:
-                skipped["limits"] += 1
-                continue
-            if check_line_of_sight:
-                left_o, right_o = _optic_points(pan, tilt)
-                counts = [_count_occluders(cloud, target[None], o, surface_map.resolution, 0.05)[0]
-                          for o in (left_o, right_o)]
-                if max(counts) >= 2:      # the defaults of line_of_sight_blocked
-                    skipped["line_of_sight"] += 1
-                    continue
-            chosen = (idx, target, pan, tilt, vergence, RangePrediction.METHODS[int(pred.method[j])])
-            break
-        if chosen is not None:
-            break
-
-    common = dict(weights=weights, k4=k4, candidates_considered=n_border, candidates_valid=int(valid.size),
-                  candidates_tried=tried, skipped=skipped)
+    chosen, tried = _first_passing(surface_map, border, order, az_t, el_t, skipped, max_tries=max_tries,
+                                   check_line_of_sight=check_line_of_sight)
+    common = dict(weights=weights.f_weights, k4=weights.k4, candidates_considered=len(border),
+                  candidates_valid=int(valid.size), candidates_tried=tried, skipped=skipped)
     if chosen is None:
-        if valid.size == 0:
-            reason = "no candidate left: every border direction is mapped, occluded, excluded or past the limits"
-        elif tried >= max_tries and tried < valid.size:
-            reason = f"no candidate passed among the {max_tries} best (max_tries)"
-        else:
-            reason = "no candidate left: extrapolation failed or the map hides every target"
-        return TargetChoice(found=False, reason=reason, **common)
-    idx, target, pan, tilt, vergence, method = chosen
-    terms = (k1 * R[idx], k2 * A_i[idx], k3 * A_0[idx])
-    return TargetChoice(
-        found=True, reason=f"minimum of f on the border ({method} extrapolation)", target_home=target,
-        target_azimuth=pan, target_elevation=tilt, target_range=float(np.linalg.norm(target)), vergence=vergence,
-        prediction_method=method, border_point_home=P[idx].copy(), border_azimuth=float(border.azimuth[idx]),
-        border_elevation=float(border.elevation[idx]), outward=border.outward[idx].copy(), range_m=float(R[idx]),
-        angle_current_rad=float(A_i[idx]), angle_first_rad=float(A_0[idx]), terms=tuple(float(t) for t in terms),
-        f=float(sum(terms)), unmapped_fraction=float(U[idx]), term_unmapped=float(term_u[idx]),
-        score=float(sum(terms) + term_u[idx]), **common)
-
+        return TargetChoice(found=False, reason=_no_choice_reason(valid.size, tried, max_tries), **common)
+    return _chosen_target(chosen, border, criterion, U, term_u, weights, common)
