@@ -2,7 +2,7 @@
 
 Everything is drawn from what the observer built (a :class:`vsrlib.observer.map.surface_map.SurfaceMap`,
 a :class:`vsrlib.observer.loop.Reconstruction`, an
-:class:`vsrlib.observer.map.surface_map.OcclusionPrediction`); figures of merit computed against
+:class:`vsrlib.observer.map.occlusion.OcclusionPrediction`); figures of merit computed against
 truth are passed in as tables.
 
 Maps are shown as panoramas over the direction grid about home: azimuth to the right,
@@ -177,7 +177,7 @@ def plot_figure3(prediction: OcclusionPrediction, surface_map: SurfaceMap, left_
     Parameters
     ----------
     prediction : OcclusionPrediction
-        From :func:`vsrlib.observer.map.surface_map.predict_occlusion` for the same map and poses.
+        From :func:`vsrlib.observer.map.occlusion.predict_occlusion` for the same map and poses.
     surface_map : SurfaceMap
     left_cam2home, right_cam2home : (4, 4) ndarray
     left_image, right_image : (H, W) uint8 ndarray, optional
