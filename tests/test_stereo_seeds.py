@@ -138,7 +138,7 @@ def test_seeds_outside_the_grid_or_image_are_refused():
         paper_seeds(grid, 3.6, (10, 3))
     with pytest.raises(ValueError, match=r"fixation cell \(2, -1\) lies outside"):
         paper_seeds(grid, 3.6, (2, -1))
-    with pytest.raises(ValueError, match="fixation_depth_m must be > 0"):
+    with pytest.raises(ValueError, match="fixation_depth_m must be a finite number > 0"):
         paper_seeds(grid, float("nan"), (2, 2))
     with pytest.raises(ValueError, match=r"off the 512 x 512 image"):
         grid_cell_of((100.0, 512.0), (10, 10))
