@@ -18,7 +18,9 @@ import numpy as np
 
 from vsrlib.evaluate.focus import focus_grid_truth, lab_focus_states
 from vsrlib.world.rig import calibration_rig, calibration_target
-from vsrlib.observer.cues.focus import calibrate_focus, focus_grid, search_focus
+from vsrlib.observer.cues.focus_calibration import calibrate_focus
+from vsrlib.observer.cues.focus_grid import focus_grid
+from vsrlib.observer.cues.focus_search import search_focus
 from vsrlib.common.head import HeadState, command
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import load_scene

@@ -18,7 +18,7 @@ import pytest
 from vsrlib.observer import ablation as ab
 from vsrlib import evaluate
 from vsrlib.evaluate import ablation as ea
-from vsrlib.observer.cues.focus import FocusGrid, grid_windows
+from vsrlib.observer.cues.focus_grid import FocusGrid, grid_windows
 from vsrlib.common.head import BASELINE_M
 from vsrlib.common.optics import focal_length_px, project
 from vsrlib.world.render import VirtualHead

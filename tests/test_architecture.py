@@ -33,7 +33,7 @@ def test_import_contracts_are_kept():
 
 @pytest.mark.parametrize("module, forbidden", [
     ("observer/loop.py", "from vsrlib.world import render as _render"),
-    ("observer/cues/focus.py", "import vsrlib.evaluate.focus"),
+    ("observer/cues/focus_search.py", "import vsrlib.evaluate.focus"),
     ("world/scene.py", "from vsrlib.observer.map import surface_map as _map"),
     ("common/head.py", "from vsrlib.observer.cues import calibration as _cal"),
 ])

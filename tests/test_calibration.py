@@ -1,4 +1,5 @@
-"""Tests of vsrlib.observer.cues.calibration (the lens-law fit, storage) and vsrlib.observer.cues.focus.calibrate_focus.
+"""Tests of vsrlib.observer.cues.calibration (the lens-law fit, storage) and
+vsrlib.observer.cues.focus_calibration.calibrate_focus.
 
 The hidden focus motor is read through the world's truth here only, to check what the
 observer recovered from images of a target at known distances.
@@ -11,10 +12,12 @@ import json
 import numpy as np
 import pytest
 
-from vsrlib.observer.cues.calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model, zoom_key)
+from vsrlib.observer.cues.calibration import (CalibrationError, FocusCalibration, LensCalibration, fit_focus_model,
+                                              zoom_key)
 from vsrlib.evaluate.focus import calibration_errors
 from vsrlib.world.rig import calibration_rig, calibration_target
-from vsrlib.observer.cues.focus import calibrate_focus, search_focus
+from vsrlib.observer.cues.focus_calibration import calibrate_focus
+from vsrlib.observer.cues.focus_search import search_focus
 from vsrlib.common.head import HeadState, command
 from vsrlib.common.optics import NOMINAL_FOCUS_MOTOR, FocusMotor
 

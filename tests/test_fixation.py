@@ -1,4 +1,6 @@
-"""Tests of vsrlib.observer.fixate.fixation: vergence geometry, aiming, NCC registration, exploratory fixation.
+"""Tests of fixation: vergence geometry and aiming (vsrlib.observer.cues.vergence), NCC registration
+(vsrlib.observer.cues.registration), exploratory fixation (vsrlib.observer.fixate.fixation) and its
+record (vsrlib.observer.fixate.record).
 
 Truth (ray casting, true ranges) is used here and in vsrlib.evaluate.fixation only.
 """
@@ -11,7 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vsrlib.observer.fixate import fixation as fx
+from vsrlib.observer.cues.registration import ncc_score, register_vergence
+from vsrlib.observer.cues.vergence import (aim_at, aim_camera_at, axis_point, optic_point, optical_axis,
+                                          vergence_geometry, vergence_point, vergence_ranges)
+from vsrlib.observer.fixate.fixation import fixate, measure_attempt, ranges_agree
+from vsrlib.observer.fixate.record import FixationRecord
 from vsrlib.evaluate import fixation as ev
 from vsrlib.common.head import (BASELINE_M, PAN_STEP_RAD, VERGENCE_STEP_RAD, HeadState, MotorLimitError, camera2head,
                          command, head2home)
@@ -56,7 +62,7 @@ def test_vergence_geometry_matches_axis_intersection():
     rng = np.random.default_rng(1)
     for _ in range(50):
         a, b = rng.uniform(math.radians(70), math.radians(90), 2)
-        g = fx.vergence_geometry(a, b)
+        g = vergence_geometry(a, b)
         # intersect the two axes directly in the head's x-z plane
         o_l, o_r = np.array([-BASELINE_M / 2, 0.0]), np.array([BASELINE_M / 2, 0.0])
         d_l, d_r = np.array([math.cos(a), math.sin(a)]), np.array([-math.cos(b), math.sin(b)])
@@ -70,7 +76,7 @@ def test_vergence_geometry_matches_axis_intersection():
 
 def test_vergence_geometry_symmetric_case():
     v = math.radians(3.0)
-    g = fx.vergence_geometry(math.pi / 2 - v, math.pi / 2 - v)
+    g = vergence_geometry(math.pi / 2 - v, math.pi / 2 - v)
     assert g.point_head[0] == pytest.approx(0.0, abs=1e-12)
     assert g.point_head[2] == pytest.approx((BASELINE_M / 2) / math.tan(v), rel=1e-12)
     assert g.range_left == pytest.approx((BASELINE_M / 2) / math.sin(v), rel=1e-12)
@@ -78,21 +84,21 @@ def test_vergence_geometry_symmetric_case():
 
 def test_vergence_geometry_rejects_parallel_and_bad_angles():
     with pytest.raises(ValueError, match="parallel or diverge"):
-        fx.vergence_geometry(math.pi / 2, math.pi / 2)
+        vergence_geometry(math.pi / 2, math.pi / 2)
     with pytest.raises(ValueError, match=r"camera angle a must be .* \(0, pi\)"):
-        fx.vergence_geometry(-0.1, 1.0)
+        vergence_geometry(-0.1, 1.0)
     with pytest.raises(ValueError, match="parallel or diverge"):
-        fx.vergence_point(HeadState())
-    assert fx.vergence_ranges(HeadState()) == (math.inf, math.inf)
+        vergence_point(HeadState())
+    assert vergence_ranges(HeadState()) == (math.inf, math.inf)
 
 
 def test_vergence_point_of_head_state_lies_on_both_axes():
     state = command(HeadState(), pan=math.radians(7.3), tilt=math.radians(-4.1),
                     vergence_left=math.radians(2.5), vergence_right=math.radians(3.7))
-    V = fx.vergence_point(state)
-    r_l, r_r = fx.vergence_ranges(state)
+    V = vergence_point(state)
+    r_l, r_r = vergence_ranges(state)
     for side, r in (("left", r_l), ("right", r_r)):
-        assert np.allclose(fx.axis_point(state, side, r), V, atol=1e-9)
+        assert np.allclose(axis_point(state, side, r), V, atol=1e-9)
 
 
 # ------------------------------------------------------------------------ aiming
@@ -100,21 +106,21 @@ def test_aim_round_trip_within_motor_resolution():
     rng = np.random.default_rng(2)
     for _ in range(60):
         P = np.array([rng.uniform(-2.0, 2.0), rng.uniform(-0.8, 0.8), rng.uniform(0.8, 5.0)])
-        aim = fx.aim_at(P)
+        aim = aim_at(P)
         # unquantised: exact
-        g = fx.vergence_geometry(math.pi / 2 - aim.vergence_left, math.pi / 2 - aim.vergence_right)
+        g = vergence_geometry(math.pi / 2 - aim.vergence_left, math.pi / 2 - aim.vergence_right)
         V = (head2home(aim.pan, aim.tilt) @ np.append(g.point_head, 1.0))[:3]
         assert np.allclose(V, P, atol=1e-9)
         # quantised by the motors: along the midline by at most half a vergence step of range
         state = aim.quantised()
-        V = fx.vergence_point(state)
+        V = vergence_point(state)
         d = np.linalg.norm(P)
         along = d ** 2 / (BASELINE_M / 2) * VERGENCE_STEP_RAD / 2 * 1.05
         across = d * PAN_STEP_RAD * 1.5
         assert np.linalg.norm(V - P) <= along + across
         # the reported ranges along the axes are the distances to the point of vergence
-        for side, r in zip(("left", "right"), fx.vergence_ranges(state)):
-            assert np.linalg.norm(V - fx.optic_point(state, side)) == pytest.approx(r, rel=1e-9)
+        for side, r in zip(("left", "right"), vergence_ranges(state)):
+            assert np.linalg.norm(V - optic_point(state, side)) == pytest.approx(r, rel=1e-9)
 
 
 @pytest.mark.parametrize("side", ["left", "right"])
@@ -123,13 +129,13 @@ def test_aim_camera_at_puts_point_on_that_axis(side):
     for _ in range(30):
         P = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-0.6, 0.6), rng.uniform(1.0, 4.0)])
         v = rng.uniform(0.0, math.radians(4.0))
-        aim = fx.aim_camera_at(P, side, vergence=v)
+        aim = aim_camera_at(P, side, vergence=v)
         A = head2home(aim.pan, aim.tilt) @ camera2head(side, v)
         w = P - A[:3, 3]
         assert w @ A[:3, 2] > 0
         assert np.linalg.norm(w - (w @ A[:3, 2]) * A[:3, 2]) < 1e-9
         state = aim.quantised()
-        o, d = fx.optic_point(state, side), fx.optical_axis(state, side)
+        o, d = optic_point(state, side), optical_axis(state, side)
         w = P - o
         miss = np.linalg.norm(w - (w @ d) * d)
         assert miss <= np.linalg.norm(w) * (2 * PAN_STEP_RAD + VERGENCE_STEP_RAD)
@@ -137,19 +143,19 @@ def test_aim_camera_at_puts_point_on_that_axis(side):
 
 def test_targets_outside_travel_limits_are_refused_clearly():
     with pytest.raises(MotorLimitError, match="too near"):
-        fx.aim_at([0.0, 0.0, 0.4])          # needs 19 deg vergence
+        aim_at([0.0, 0.0, 0.4])          # needs 19 deg vergence
     with pytest.raises(MotorLimitError, match="pan .* past the \\+-90 deg"):
-        fx.aim_at([0.3, 0.0, -2.0])         # behind the platform
+        aim_at([0.3, 0.0, -2.0])         # behind the platform
     with pytest.raises(MotorLimitError, match="pan .* past the \\+-90 deg"):
-        fx.aim_at([3.0, 0.0, -0.05])        # just past pan 90 deg
+        aim_at([3.0, 0.0, -0.05])        # just past pan 90 deg
     with pytest.raises(MotorLimitError, match="tilt .* past the \\+-30 deg"):
-        fx.aim_at([0.0, -2.0, 2.0])
+        aim_at([0.0, -2.0, 2.0])
     with pytest.raises(ValueError, match="target_home must be a finite 3-D point"):
-        fx.aim_at([1.0, 2.0])
+        aim_at([1.0, 2.0])
     with pytest.raises(ValueError, match="platform centre"):
-        fx.aim_at([0.0, 0.0, 0.0])
+        aim_at([0.0, 0.0, 0.0])
     with pytest.raises(MotorLimitError, match="tilt"):
-        fx.aim_camera_at([0.0, -3.0, 1.0], "left")
+        aim_camera_at([0.0, -3.0, 1.0], "left")
     assert issubclass(MotorLimitError, ValueError)
 
 
@@ -157,13 +163,13 @@ def test_targets_outside_travel_limits_are_refused_clearly():
 def test_ncc_score():
     rng = np.random.default_rng(4)
     a = rng.integers(0, 255, (48, 48)).astype(np.uint8)
-    assert fx.ncc_score(a, a) == pytest.approx(1.0, abs=1e-5)
-    assert fx.ncc_score(a, np.roll(a, 5, axis=1)) < 0.3
-    assert fx.ncc_score(a, a, method="ccorr") == pytest.approx(1.0, abs=1e-5)
+    assert ncc_score(a, a) == pytest.approx(1.0, abs=1e-5)
+    assert ncc_score(a, np.roll(a, 5, axis=1)) < 0.3
+    assert ncc_score(a, a, method="ccorr") == pytest.approx(1.0, abs=1e-5)
     with pytest.raises(ValueError, match="same shape"):
-        fx.ncc_score(a, a[:40])
+        ncc_score(a, a[:40])
     with pytest.raises(ValueError, match="method must be"):
-        fx.ncc_score(a, a, method="sad")
+        ncc_score(a, a, method="sad")
 
 
 @pytest.mark.parametrize("wall_z, x, offset", [(2.2, 0.10, 4), (3.0, -0.25, -5)])
@@ -172,25 +178,25 @@ def test_register_vergence_picks_the_registered_vergence(wall_z, x, offset):
     device = world.device
     device.move(zoom=0.105, f_number=2.8)
     P = np.array([x, 0.05, wall_z])
-    device.move(**fx.aim_at(P).command())
+    device.move(**aim_at(P).command())
     for side in ("left", "right"):   # focus set from truth: this test is about NCC only
-        r = np.linalg.norm(P - fx.optic_point(device.state, side))
+        r = np.linalg.norm(P - optic_point(device.state, side))
         device.move(**{f"focus_{side}": world.truth.best_focus_step(r, 0.105)})
     base = device.state.vergence_left_steps
     device.move(vergence=(base + offset) * VERGENCE_STEP_RAD)
-    curve = fx.register_vergence(device, half_range_steps=8)
+    curve = register_vergence(device, half_range_steps=8)
     # truth: the whole step whose point of vergence is nearest the wall along the midline
     mid = head2home(device.state.pan, device.state.tilt)[:3, 2]
     true_d = world.truth.raycast(np.zeros(3), mid[None]).t[0]
     steps = np.arange(base - 20, base + 21)
-    implied = [np.linalg.norm(fx.vergence_point(device.state, vergence_left=s * VERGENCE_STEP_RAD,
+    implied = [np.linalg.norm(vergence_point(device.state, vergence_left=s * VERGENCE_STEP_RAD,
                                                 vergence_right=s * VERGENCE_STEP_RAD)) for s in steps]
     best_true = steps[np.argmin(np.abs(np.array(implied) - true_d))]
     assert abs(round(curve.best_vergence_rad / VERGENCE_STEP_RAD) - best_true) <= 1
     assert device.state.vergence_left == pytest.approx(curve.best_vergence_rad)
     assert curve.peak_interior and curve.best_score > 0.6
     v = curve.refined_vergence_rad
-    d_refined = np.linalg.norm(fx.vergence_point(device.state, vergence_left=v, vergence_right=v))
+    d_refined = np.linalg.norm(vergence_point(device.state, vergence_left=v, vergence_right=v))
     assert abs(d_refined - true_d) / true_d < 0.002
     assert curve.frames == 2 * len(curve.score)
 
@@ -213,12 +219,12 @@ def test_occlusion_detected_exactly_when_one_view_is_blocked(calibration):
     candidates += [np.array([x, y, 1.9 - math.sqrt(0.09 ** 2 - x ** 2)]) for x, y in ((-0.06, -0.2), (0.04, 0.0))]
     checked = 0
     for P in candidates:
-        state = fx.aim_at(P).quantised(device.state)
+        state = aim_at(P).quantised(device.state)
         # skip targets whose centre windows straddle an edge: focus there is ambiguous by design
         objs = {s: _window_object(world, state, s) for s in ("left", "right")}
         if None in objs.values():
             continue
-        attempt = fx.measure_attempt(device, P, calibration)
+        attempt = measure_attempt(device, P, calibration)
         blocked = ev.blocked_sides(world, attempt.state, P)
         truly = [s for s in ("left", "right") if blocked[s]]
         disagree = [s for s in ("left", "right") if not getattr(attempt, f"agree_{s}")]
@@ -239,7 +245,7 @@ def test_occlusion_detected_exactly_when_one_view_is_blocked(calibration):
 # -------------------------------------------------------------- full fixations
 def test_lab_run_of_section_6_3(lab, calibration):
     world = VirtualHead(lab, seed=0)
-    record = fx.fixate(world.device, "left_centre", calibration)
+    record = fixate(world.device, "left_centre", calibration)
     m = ev.fixation_metrics(world, record)
     assert record.success, record.reason
     # the first attempt detects the occlusion by the barrel; truth agrees the right view is blocked
@@ -269,18 +275,18 @@ def test_lab_run_of_section_6_3(lab, calibration):
 
 def test_record_json_round_trip(lab, calibration, tmp_path):
     world = VirtualHead(lab, seed=1)
-    record = fx.fixate(world.device, "left_centre", calibration, max_attempts=3)
+    record = fixate(world.device, "left_centre", calibration, max_attempts=3)
     path = record.save(tmp_path / "record.json")
-    again = fx.FixationRecord.load(path)
+    again = FixationRecord.load(path)
     assert again.to_row() == record.to_row()
     assert again.to_dict() == record.to_dict()
     assert again.final_state == record.final_state
     np.testing.assert_allclose(again.ncc.score, record.ncc.score)
     with pytest.raises(ValueError, match="cannot read fixation record"):
-        fx.FixationRecord.load(tmp_path / "missing.json")
+        FixationRecord.load(tmp_path / "missing.json")
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
-        fx.FixationRecord.load(tmp_path / "bad.json")
+        FixationRecord.load(tmp_path / "bad.json")
 
 
 def test_second_scene_left_view_blocked(calibration):
@@ -289,10 +295,10 @@ def test_second_scene_left_view_blocked(calibration):
     world = VirtualHead(scene, seed=10)
     # a wall point whose line of sight from the left camera (when fixated) crosses the post
     P = np.array([0.0, 0.05, 2.7])
-    state = fx.aim_at(P).quantised()
+    state = aim_at(P).quantised()
     blocked = ev.blocked_sides(world, state, P)
     assert blocked == {"left": True, "right": False}
-    record = fx.fixate(world.device, P, calibration)
+    record = fixate(world.device, P, calibration)
     m = ev.fixation_metrics(world, record)
     assert record.success, record.reason
     assert record.occlusions[0].attempt == 1 and record.occlusions[0].blocked_side == "left"
@@ -305,7 +311,7 @@ def test_second_scene_left_view_blocked(calibration):
 def test_unobstructed_target_fixates_at_first_attempt(calibration):
     world = VirtualHead(occluder_scene(wall_z=3.4, post_x=0.5, post_z=2.0), seed=11)
     P = np.array([-0.2, 0.1, 3.4])
-    record = fx.fixate(world.device, P, calibration)
+    record = fixate(world.device, P, calibration)
     assert record.success and not record.occlusions and len(record.attempts) == 1
     m = ev.fixation_metrics(world, record)
     assert m["fixation_object_left"] == "wall" and m["fixation_range_rel_error"] < 0.005
@@ -313,7 +319,7 @@ def test_unobstructed_target_fixates_at_first_attempt(calibration):
 
 def test_fixation_that_cannot_settle_ends_with_a_record(lab, calibration):
     world = VirtualHead(lab, seed=2)
-    record = fx.fixate(world.device, "left_centre", calibration, max_attempts=1)
+    record = fixate(world.device, "left_centre", calibration, max_attempts=1)
     assert not record.success
     assert "did not agree in 1 attempt" in record.reason
     assert record.occlusions and record.ncc is None and record.fixation_point_home is None
@@ -328,7 +334,7 @@ def test_focus_finding_nothing_ends_with_a_record(calibration):
         {"name": "card", "type": "plane", "corner": [4.0, -0.5, 3.0], "edge_u": [1.0, 0.0, 0.0],
          "edge_v": [0.0, 1.0, 0.0]}]})
     world = VirtualHead(scene, seed=12)
-    record = fx.fixate(world.device, "left_centre", calibration)
+    record = fixate(world.device, "left_centre", calibration)
     assert not record.success and "no focus peak" in record.reason
     assert record.attempts == []
 
@@ -337,24 +343,28 @@ def test_fixate_refuses_bad_input_before_moving(calibration):
     world = VirtualHead(frontal_wall(3.0), seed=13)
     before = world.device.state
     with pytest.raises(MotorLimitError, match="too near"):
-        fx.fixate(world.device, [0.0, 0.0, 0.3], calibration)
+        fixate(world.device, [0.0, 0.0, 0.3], calibration)
     with pytest.raises(ValueError, match="'left_centre'"):
-        fx.fixate(world.device, "centre", calibration)
+        fixate(world.device, "centre", calibration)
     with pytest.raises(ValueError, match="max_attempts must be"):
-        fx.fixate(world.device, [0.0, 0.0, 3.0], calibration, max_attempts=0)
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, max_attempts=0)
     with pytest.raises(ValueError, match="agreement must be"):
-        fx.fixate(world.device, [0.0, 0.0, 3.0], calibration, agreement=2.0)
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, agreement=2.0)
     with pytest.raises(ValueError, match="zoom_m must be"):
-        fx.fixate(world.device, [0.0, 0.0, 3.0], calibration, zoom_m=0.2)
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, zoom_m=0.2)
     with pytest.raises(ValueError, match="ncc_method must be"):
-        fx.fixate(world.device, [0.0, 0.0, 3.0], calibration, ncc_method="sad")
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, ncc_method="sad")
+    with pytest.raises(ValueError, match=r"ncc_window_px must be >= 8 and <= 512, got 4"):
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, ncc_window_px=4)
+    with pytest.raises(TypeError, match=r"max_attempts must be an integer, got float 2.5"):
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, max_attempts=2.5)
     with pytest.raises(TypeError, match="focus_options must be a dict"):
-        fx.fixate(world.device, [0.0, 0.0, 3.0], calibration, focus_options=[("window", None)])
+        fixate(world.device, [0.0, 0.0, 3.0], calibration, focus_options=[("window", None)])
     assert world.device.state == before and world.device.frames_grabbed == 0
 
 
 def test_ranges_agree_threshold():
-    assert fx.ranges_agree(2.52, 2.50, agreement=0.02)
-    assert not fx.ranges_agree(2.60, 2.50, agreement=0.02)
-    assert not fx.ranges_agree(float("nan"), 2.5)
-    assert fx.ranges_agree(2.60, 2.50, agreement=0.02, rms_residual_m=0.04)  # widened by 3 x rms
+    assert ranges_agree(2.52, 2.50, agreement=0.02)
+    assert not ranges_agree(2.60, 2.50, agreement=0.02)
+    assert not ranges_agree(float("nan"), 2.5)
+    assert ranges_agree(2.60, 2.50, agreement=0.02, rms_residual_m=0.04)  # widened by 3 x rms

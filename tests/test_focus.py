@@ -1,4 +1,5 @@
-"""Tests of vsrlib.observer.cues.focus: criteria, the coarse-to-fine search, the focus grid.
+"""Tests of the focus cue (vsrlib.observer.cues.focus_*): criteria, peak fits, the coarse-to-fine
+search, the focus grid.
 
 Ground truth (true distances, the hidden focus motor) is used here and in
 vsrlib.evaluate.focus only; the functions under test see only ``world.device``.
@@ -11,7 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.observer.cues import focus
+from vsrlib.observer.cues.focus_criteria import CRITERIA, laplacian_energy, tenengrad, texture_snr, variance
+from vsrlib.observer.cues.focus_grid import cell_values, focus_grid, grid_windows
+from vsrlib.observer.cues.focus_peak import fit_peak
+from vsrlib.observer.cues.focus_search import search_focus, sweep_criteria
 from vsrlib.observer.cues.calibration import CalibrationError, FocusCalibration, LensCalibration
 from vsrlib.evaluate.focus import focus_grid_truth
 from vsrlib.world.rig import calibration_rig
@@ -48,14 +52,14 @@ def textureless(noise):
 
 
 # ----------------------------------------------------------------------- criteria
-@pytest.mark.parametrize("name", sorted(focus.CRITERIA))
+@pytest.mark.parametrize("name", sorted(CRITERIA))
 def test_each_criterion_peaks_at_true_focus(name):
     world = rig(2.7, seed=4)
     true_step = float(world.truth.focus_motor.step_for_distance(2.7, 0.105))
     near = np.arange(int(true_step) - 25, int(true_step) + 27)
     far = np.arange(0, 1001, 100)
     steps = np.unique(np.concatenate([near, far]))
-    values = focus.sweep_criteria(world.device, "left", steps, criteria=[name])[name]
+    values = sweep_criteria(world.device, "left", steps, criteria=[name])[name]
     assert abs(steps[np.argmax(values)] - true_step) <= 1.0
     # and the peak is a clear one: 100 steps (34 px of blur) from focus the criterion is well below it
     assert values[np.abs(steps - true_step) >= 100].max() < 0.9 * values.max()
@@ -63,27 +67,27 @@ def test_each_criterion_peaks_at_true_focus(name):
 
 def test_criteria_reject_bad_windows():
     with pytest.raises(ValueError, match="2-D grey window"):
-        focus.tenengrad(np.zeros(48))
+        tenengrad(np.zeros(48))
     with pytest.raises(ValueError, match="at least 8 x 8"):
-        focus.variance(np.zeros((4, 40)))
+        variance(np.zeros((4, 40)))
     with pytest.raises(TypeError, match="numeric window"):
-        focus.laplacian_energy(np.full((10, 10), "a"))
+        laplacian_energy(np.full((10, 10), "a"))
 
 
 def test_criteria_of_uniform_window_are_zero():
     flat = np.full((48, 48), 120, np.uint8)
-    for name, fn in focus.CRITERIA.items():
+    for name, fn in CRITERIA.items():
         assert fn(flat) == pytest.approx(0.0, abs=1e-12), name
 
 
 def test_fit_peak_recovers_lorentzian_vertex():
     x = np.array([300.0, 306.0, 312.0])
     y = 1000.0 / (1.0 + ((x - 304.3) / 8.0) ** 2)
-    fit = focus.fit_peak(x, y)
+    fit = fit_peak(x, y)
     assert fit.ok and fit.step == pytest.approx(304.3, abs=1e-9) and fit.half_width == pytest.approx(8.0)
-    assert not focus.fit_peak(x, [1.0, 0.5, 1.0]).ok          # a minimum is no peak
+    assert not fit_peak(x, [1.0, 0.5, 1.0]).ok          # a minimum is no peak
     with pytest.raises(ValueError, match="peak model"):
-        focus.fit_peak(x, y, model="cubic")
+        fit_peak(x, y, model="cubic")
 
 
 # ------------------------------------------------------------------------- search
@@ -93,10 +97,10 @@ def test_search_agrees_with_exhaustive_sweep(exact_calibration):
         device = world.device
         true_step = float(world.truth.focus_motor.step_for_distance(distance, 0.105))
         around = np.arange(int(true_step) - 100, int(true_step) + 101)
-        sweep = focus.sweep_criteria(device, "left", around, criteria=["tenengrad"])["tenengrad"]
+        sweep = sweep_criteria(device, "left", around, criteria=["tenengrad"])["tenengrad"]
         best = around[np.argmax(sweep)]
         frames0 = device.frames_grabbed
-        result = focus.search_focus(device, "left", exact_calibration)
+        result = search_focus(device, "left", exact_calibration)
         assert result.found
         assert abs(result.step - best) <= 1.0
         assert result.frames == device.frames_grabbed - frames0 <= 11
@@ -113,7 +117,7 @@ def test_search_depth_accuracy_at_105mm(exact_calibration, noise, limit):
     errors = []
     for i, distance in enumerate((2.0, 2.45, 2.9, 3.6)):
         world = rig(distance, seed=11 + i, noise=noise)
-        result = focus.search_focus(world.device, "left", exact_calibration)
+        result = search_focus(world.device, "left", exact_calibration)
         assert result.found and result.frames <= 11
         errors.append(abs(result.depth_m - distance) / distance)
     assert np.median(errors) <= limit
@@ -121,16 +125,16 @@ def test_search_depth_accuracy_at_105mm(exact_calibration, noise, limit):
 
 def test_search_on_the_right_camera_moves_only_its_lens(exact_calibration):
     world = rig(3.0, seed=2)
-    result = focus.search_focus(world.device, "right", exact_calibration)
+    result = search_focus(world.device, "right", exact_calibration)
     assert result.found and result.depth_m == pytest.approx(3.0, rel=0.003)
     assert world.device.state.focus_left == 500
 
 
 @pytest.mark.parametrize("noise", [1.0, 4.0])
-@pytest.mark.parametrize("criterion", sorted(focus.CRITERIA))
+@pytest.mark.parametrize("criterion", sorted(CRITERIA))
 def test_textureless_window_has_no_peak(exact_calibration, noise, criterion):
     world = textureless(noise)
-    result = focus.search_focus(world.device, "left", exact_calibration, criterion=criterion)
+    result = search_focus(world.device, "left", exact_calibration, criterion=criterion)
     assert not result.found
     assert result.confidence == 0.0
     assert math.isnan(result.depth_m) and math.isnan(result.step)
@@ -142,16 +146,16 @@ def test_target_nearer_than_the_focus_range_has_no_peak(exact_calibration):
     """At 105 mm step 1000 focuses about 1.01 m: a target at 0.95 m has its peak past the end."""
     world = rig(0.95, seed=6)
     assert world.truth.focus_motor.step_for_distance(0.95, 0.105) > 1000
-    result = focus.search_focus(world.device, "left", exact_calibration)
+    result = search_focus(world.device, "left", exact_calibration)
     assert not result.found and result.confidence == 0.0 and math.isnan(result.depth_m)
 
 
 def test_window_off_image_raises_before_grabbing(exact_calibration):
     world = rig(2.5)
     with pytest.raises(ValueError, match="off the 512 x 512 image"):
-        focus.search_focus(world.device, "left", exact_calibration, window=(480, 480, 48, 48))
+        search_focus(world.device, "left", exact_calibration, window=(480, 480, 48, 48))
     with pytest.raises(ValueError, match="at least 8 px"):
-        focus.search_focus(world.device, "left", exact_calibration, window=(100, 100, 4, 48))
+        search_focus(world.device, "left", exact_calibration, window=(100, 100, 4, 48))
     assert world.device.frames_grabbed == 0
 
 
@@ -159,24 +163,24 @@ def test_search_refuses_bad_options(exact_calibration):
     world = rig(2.5)
     device = world.device
     with pytest.raises(ValueError, match="criterion must be one of"):
-        focus.search_focus(device, "left", exact_calibration, criterion="sharpness")
+        search_focus(device, "left", exact_calibration, criterion="sharpness")
     with pytest.raises(ValueError, match="camera side"):
-        focus.search_focus(device, "middle", exact_calibration)
+        search_focus(device, "middle", exact_calibration)
     with pytest.raises(ValueError, match="max_frames"):
-        focus.search_focus(device, "left", exact_calibration, max_frames=4)
+        search_focus(device, "left", exact_calibration, max_frames=4)
     with pytest.raises(ValueError, match="tolerance"):
-        focus.search_focus(device, "left", exact_calibration, tolerance=0.0)
+        search_focus(device, "left", exact_calibration, tolerance=0.0)
     with pytest.raises(TypeError, match="LensCalibration"):
-        focus.search_focus(device, "left", exact_calibration.at(0.105))
+        search_focus(device, "left", exact_calibration.at(0.105))
     device.move(zoom=0.05)
     with pytest.raises(CalibrationError, match="no focus calibration at zoom 50.00 mm"):
-        focus.search_focus(device, "left", exact_calibration)
+        search_focus(device, "left", exact_calibration)
     assert device.frames_grabbed == 0
 
 
 def test_search_is_deterministic(exact_calibration):
-    a = focus.search_focus(rig(2.8, seed=9).device, "left", exact_calibration)
-    b = focus.search_focus(rig(2.8, seed=9).device, "left", exact_calibration)
+    a = search_focus(rig(2.8, seed=9).device, "left", exact_calibration)
+    b = search_focus(rig(2.8, seed=9).device, "left", exact_calibration)
     assert a.samples == b.samples and a.step == b.step
 
 
@@ -184,7 +188,7 @@ def test_search_is_deterministic(exact_calibration):
 def test_focus_grid_on_a_frontal_plane(exact_calibration):
     world = rig(2.6, seed=5, zoom=0.0175, f_number=1.4)
     steps = np.arange(0, 1001, 125)
-    grid = focus.focus_grid(world.device, "left", exact_calibration, grid=(4, 5), steps=steps)
+    grid = focus_grid(world.device, "left", exact_calibration, grid=(4, 5), steps=steps)
     assert grid.depth_m.shape == grid.confidence.shape == grid.steps.shape == (4, 5)
     assert grid.frames == steps.size == world.device.frames_grabbed
     assert len(grid.cell_windows) == 20 and grid.cell_windows[0][:2] == (0, 0)
@@ -203,7 +207,7 @@ def test_focus_grid_two_depths_and_a_blank_region(exact_calibration):
         {"name": "blank", "type": "plane", "corner": [-3, -3, 3.4], "edge_u": [6, 0, 0], "edge_v": [0, 6, 0],
          "texture": {"seed": 6, "contrast": 0.0}}]})
     world = VirtualHead(scene, seed=3, state=working_state(0.0175, 1.4))
-    grid = focus.focus_grid(world.device, "left", exact_calibration, grid=(2, 4), steps=np.arange(0, 1001, 125))
+    grid = focus_grid(world.device, "left", exact_calibration, grid=(2, 4), steps=np.arange(0, 1001, 125))
     assert np.all(np.abs(grid.depth_m[:, 0] - 2.2) / 2.2 < 0.02)
     assert np.all(np.isnan(grid.depth_m[:, 3])) and np.all(grid.confidence[:, 3] == 0)
 
@@ -211,27 +215,27 @@ def test_focus_grid_two_depths_and_a_blank_region(exact_calibration):
 def test_focus_grid_refuses_bad_input(exact_calibration):
     device = rig(2.5, zoom=0.0175).device
     with pytest.raises(ValueError, match="grid"):
-        focus.focus_grid(device, "left", exact_calibration, grid=(0, 10))
+        focus_grid(device, "left", exact_calibration, grid=(0, 10))
     with pytest.raises(ValueError, match="at least 3 distinct"):
-        focus.focus_grid(device, "left", exact_calibration, steps=[100, 100, 200])
+        focus_grid(device, "left", exact_calibration, steps=[100, 100, 200])
     with pytest.raises(ValueError, match="0..1000"):
-        focus.focus_grid(device, "left", exact_calibration, steps=[0, 500, 1200])
+        focus_grid(device, "left", exact_calibration, steps=[0, 500, 1200])
     with pytest.raises(TypeError, match="integer focus steps"):
-        focus.focus_grid(device, "left", exact_calibration, steps=[0.5, 500, 900])
+        focus_grid(device, "left", exact_calibration, steps=[0.5, 500, 900])
     assert device.frames_grabbed == 0
 
 
 def test_grid_cell_values_equal_the_criteria_on_each_crop():
     rng = np.random.default_rng(11)
     frame = np.clip(rng.normal(120, 30, (512, 512)), 0, 255).astype(np.uint8)
-    cells = focus.grid_windows((10, 10))
-    values, snr = focus._cell_values(frame, cells, (10, 10), focus.tenengrad)
+    cells = grid_windows((10, 10))
+    values, snr = cell_values(frame, cells, (10, 10), tenengrad)
     for k in (0, 37, 99):
         r, c, h, w = cells[k]
         crop = frame[r:r + h, c:c + w]
-        assert values.flat[k] == pytest.approx(focus.tenengrad(crop), rel=1e-10)
-        assert snr.flat[k] == pytest.approx(focus.texture_snr(crop), rel=1e-9)
+        assert values.flat[k] == pytest.approx(tenengrad(crop), rel=1e-10)
+        assert snr.flat[k] == pytest.approx(texture_snr(crop), rel=1e-9)
     # any other criterion is evaluated on the crops themselves
-    other, _ = focus._cell_values(frame, cells, (10, 10), focus.variance)
+    other, _ = cell_values(frame, cells, (10, 10), variance)
     r, c, h, w = cells[5]
-    assert other.flat[5] == pytest.approx(focus.variance(frame[r:r + h, c:c + w]))
+    assert other.flat[5] == pytest.approx(variance(frame[r:r + h, c:c + w]))

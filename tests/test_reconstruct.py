@@ -14,7 +14,7 @@ import pytest
 
 from vsrlib import evaluate
 from vsrlib.observer import loop as rc
-from vsrlib.observer.fixate.fixation import optic_point
+from vsrlib.observer.cues.vergence import optic_point
 from vsrlib.common.head import HeadState, camera2home
 from vsrlib.observer.cues.matching import disparity_to_points
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.common.validate import check_grid_shape, check_number, check_point3, check_side
+from vsrlib.common.validate import (check_focus_steps, check_grid_shape, check_number, check_point3, check_side,
+                                    check_state)
 
 
 def test_check_side():
@@ -40,3 +41,25 @@ def test_check_point3_and_grid_shape():
         check_grid_shape("grid", (0, 3))
     with pytest.raises(ValueError, match=r"grid must be \(rows, cols\) of a grid, got 5"):
         check_grid_shape("grid", 5)
+
+
+def test_check_state():
+    from vsrlib.common.head import HeadState
+
+    state = HeadState()
+    assert check_state("state", state) is state
+    with pytest.raises(TypeError, match=r"state must be a vsrlib.common.head.HeadState, got dict"):
+        check_state("state", {"pan": 0})
+
+
+def test_check_focus_steps():
+    steps = check_focus_steps("steps", [0, 250.0, 1000])
+    assert steps.dtype == np.int64 and steps.tolist() == [0, 250, 1000]
+    with pytest.raises(ValueError, match=r"steps must lie in 0..1000, got -5..1000"):
+        check_focus_steps("steps", [-5, 1000])
+    with pytest.raises(TypeError, match=r"sweep must be integer focus steps"):
+        check_focus_steps("sweep", [0.5, 10])
+    with pytest.raises(ValueError, match=r"steps must be a non-empty 1-D sequence of focus steps"):
+        check_focus_steps("steps", [])
+    with pytest.raises(ValueError, match=r"steps must be a non-empty 1-D sequence of focus steps"):
+        check_focus_steps("steps", [[1, 2], [3, 4]])

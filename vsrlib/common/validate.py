@@ -84,3 +84,50 @@ def check_grid_shape(name: str, grid) -> tuple[int, int]:
     if any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in (n, m)):
         raise ValueError(f"{name} must be two positive integers (rows, cols), got {grid!r}")
     return int(n), int(m)
+
+
+def check_state(name: str, value):
+    """``value`` if it is a :class:`vsrlib.common.head.HeadState` (motor positions)."""
+    from vsrlib.common.head import HeadState  # here, not at the top: head imports this module
+
+    if not isinstance(value, HeadState):
+        raise TypeError(f"{name} must be a vsrlib.common.head.HeadState, got {type(value).__name__}")
+    return value
+
+
+def check_focus_steps(name: str, steps) -> np.ndarray:
+    """Focus motor steps: a non-empty 1-D sequence of whole numbers in 0..FOCUS_STEPS.
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    steps : (n,) array_like of int
+        Integer-valued floats are accepted.
+
+    Returns
+    -------
+    (n,) ndarray of int64
+
+    Raises
+    ------
+    TypeError
+        ``steps`` is not a sequence of whole numbers.
+    ValueError
+        ``steps`` is empty, not 1-D, or has a step outside the focus motor's travel.
+    """
+    from vsrlib.common.head import FOCUS_STEPS  # here, not at the top: head imports this module
+
+    try:
+        arr = np.asarray(steps)
+    except Exception:  # pragma: no cover - exotic input
+        raise TypeError(f"{name} must be a sequence of integer focus steps, got {steps!r}") from None
+    if arr.ndim != 1 or arr.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D sequence of focus steps, got {steps!r}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        if not np.issubdtype(arr.dtype, np.floating) or np.any(arr != np.round(arr)):
+            raise TypeError(f"{name} must be integer focus steps, got {steps!r}")
+    arr = arr.astype(np.int64)
+    if arr.min() < 0 or arr.max() > FOCUS_STEPS:
+        raise ValueError(f"{name} must lie in 0..{FOCUS_STEPS}, got {arr.min()}..{arr.max()}")
+    return arr

@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from vsrlib.observer.fixate.fixation import FixationAttempt, FixationRecord, optic_point, optical_axis, vergence_point
+from vsrlib.observer.cues.vergence import optic_point, optical_axis, vergence_point
+from vsrlib.observer.fixate.record import FixationAttempt, FixationRecord
 from vsrlib.common.head import SIDES, HeadState, head2home
 
 __all__ = [
@@ -205,7 +206,7 @@ def calibrate_for_fixation(*, seed: int = 0, quick: bool = False, distances_m=No
     -------
     calibration : vsrlib.observer.cues.calibration.LensCalibration
     """
-    from vsrlib.observer.cues.focus import calibrate_focus
+    from vsrlib.observer.cues.focus_calibration import calibrate_focus
     from vsrlib.world.rig import calibration_target
 
     if distances_m is None:

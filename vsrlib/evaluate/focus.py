@@ -101,7 +101,7 @@ def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: fl
         noise_sigma, found, step, true_step, depth_m, rel_error (signed fraction, NaN if
         not found), confidence, frames.
     """
-    from vsrlib.observer.cues.focus import search_focus  # observer code, run here on the world's device
+    from vsrlib.observer.cues.focus_search import search_focus  # observer code, run here on the world's device
 
     rows = []
     for i, d in enumerate(distances_m):
@@ -206,7 +206,8 @@ def criterion_curves(world: VirtualHead, state: HeadState, *, side: str = "left"
     dict
         {"steps", "values" {criterion: (n,)}, "true_step", "depth_m"}.
     """
-    from vsrlib.observer.cues.focus import CRITERIA, sweep_criteria
+    from vsrlib.observer.cues.focus_criteria import CRITERIA
+    from vsrlib.observer.cues.focus_search import sweep_criteria
 
     world.device.set_state(state)
     depth = window_depth(world, side, window, state)
@@ -228,7 +229,7 @@ def lab_search_errors(world: VirtualHead, calibration: LensCalibration, *, zoom_
     dict
         name -> {"result" (FocusResult), "true_step", "true_depth_m", "rel_error"}.
     """
-    from vsrlib.observer.cues.focus import search_focus
+    from vsrlib.observer.cues.focus_search import search_focus
 
     out = {}
     for name, (state, depth) in lab_focus_states(world, zoom_m=zoom_m, f_number=f_number).items():

@@ -1,7 +1,7 @@
 """Figures of the fixation notebook: Figure 2 on the run's geometry, the NCC curve,
 Figures 6 and 7 (fixated pairs).
 
-Every figure is drawn from a :class:`vsrlib.observer.fixate.fixation.FixationRecord` (the run's
+Every figure is drawn from a :class:`vsrlib.observer.fixate.record.FixationRecord` (the run's
 actual motor states, focus ranges and points); the scene is used only to draw the
 objects' outlines.
 
@@ -18,8 +18,9 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
-from vsrlib.observer.fixate.fixation import FixationRecord, optic_point, optical_axis
 from vsrlib.common.head import BASELINE_M, HeadState
+from vsrlib.observer.cues.vergence import optic_point, optical_axis
+from vsrlib.observer.fixate.record import FixationRecord
 
 __all__ = ["draw_scene_top", "plot_figure2", "plot_ncc_curve", "plot_pair", "plot_range_agreement"]
 
@@ -95,9 +96,6 @@ def plot_figure2(record: FixationRecord, scene=None, *, xlim=(-0.45, 0.45), zlim
         fig, axes = plt.subplots(1, 3, figsize=(12, 5.2), sharey=True)
     else:
         fig = axes[0].figure
-    initial = next((e for e in record.estimates if e.stage == "initial"), None)
-    first = record.attempts[0] if record.attempts else None
-    occ = record.occlusions[0] if record.occlusions else None
     titles = ["(a) start: left axis to P", "(b) aim at P: right view blocked at Q",
               "(c) fixated" if record.success else "(c) end (not fixated)"]
     for ax, title in zip(axes, titles):
@@ -109,49 +107,63 @@ def plot_figure2(record: FixationRecord, scene=None, *, xlim=(-0.45, 0.45), zlim
         ax.set_xlabel("x (m, stretched)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("z (m)")
-    # (a) the starting pose
-    s0 = record.initial_state
-    P = initial.point_home if initial is not None and initial.point_home is not None else record.initial_target_home
-    _camera(axes[0], s0, "left", 0, color="C0", end=P if P is not None else optic_point(s0, "left") +
-            zlim[1] * optical_axis(s0, "left"), label="left axis")
-    _camera(axes[0], s0, "right", zlim[1], color="C1", ls=":", label="right axis")
-    if P is not None:
-        axes[0].plot(P[0], P[2], "o", color="C3")
-        axes[0].annotate("P", (P[0], P[2]), xytext=(6, -12), textcoords="offset points", color="C3")
-    # (b) first attempt
-    if first is not None:
-        ends = {}
-        for side, color in (("left", "C0"), ("right", "C1")):
-            Pf = first.focus_point(side)
-            ends[side] = _camera(axes[1], first.state, side, 0, color=color, end=Pf if Pf is not None else
-                                 optic_point(first.state, side) + zlim[1] * optical_axis(first.state, side),
-                                 label=f"{side} axis to its focus range")
-        T = first.target_home
-        axes[1].plot(T[0], T[2], "o", mfc="none", color="C3")
-        axes[1].annotate("P", (T[0], T[2]), xytext=(6, 4), textcoords="offset points", color="C3")
-        if occ is not None:
-            Q = occ.blocking_point_home
-            axes[1].plot(Q[0], Q[2], "s", color="C2")
-            axes[1].annotate(f"Q ({occ.blocked_side} blocked)", (Q[0], Q[2]), xytext=(8, -4),
-                             textcoords="offset points", color="C2", fontsize=9)
-            # the dashed remainder of the blocked camera's axis to P
-            axes[1].plot([Q[0], T[0]], [Q[2], T[2]], color="C1", ls="--", lw=0.8)
-        axes[1].legend(loc="lower right", fontsize=7)
-    # (c) the fixation
+    _figure2_start(axes[0], record, zlim[1])
+    if record.attempts:
+        _figure2_first_attempt(axes[1], record, zlim[1])
     if record.fixated_state is not None and record.fixation_point_home is not None:
-        F = record.fixation_point_home
-        for side, color in (("left", "C0"), ("right", "C1")):
-            _camera(axes[2], record.fixated_state, side, 0, color=color, end=F)
-        axes[2].plot(F[0], F[2], "*", color="C2", ms=12)
-        axes[2].annotate(f"fixation\n{np.linalg.norm(F):.3f} m", (F[0], F[2]), xytext=(8, -18),
-                         textcoords="offset points", color="C2", fontsize=9)
-        for o in record.occlusions:
-            axes[2].plot(o.occluded_point_home[0], o.occluded_point_home[2], "o", mfc="none", color="C3")
-            axes[2].annotate("stored P (occluded)", (o.occluded_point_home[0], o.occluded_point_home[2]),
-                             xytext=(6, 4), textcoords="offset points", color="C3", fontsize=8)
+        _figure2_fixated(axes[2], record)
     fig.suptitle("Figure 2 on the run's geometry: occlusion during fixation (top view, home frame)")
     fig.tight_layout()
     return fig
+
+
+def _figure2_start(ax, record: FixationRecord, length: float) -> None:
+    """Panel (a): the starting pose, the left axis to the point P its focus located."""
+    initial = next((e for e in record.estimates if e.stage == "initial"), None)
+    s0 = record.initial_state
+    P = initial.point_home if initial is not None and initial.point_home is not None else record.initial_target_home
+    _camera(ax, s0, "left", 0, color="C0", end=P if P is not None else optic_point(s0, "left") +
+            length * optical_axis(s0, "left"), label="left axis")
+    _camera(ax, s0, "right", length, color="C1", ls=":", label="right axis")
+    if P is not None:
+        ax.plot(P[0], P[2], "o", color="C3")
+        ax.annotate("P", (P[0], P[2]), xytext=(6, -12), textcoords="offset points", color="C3")
+
+
+def _figure2_first_attempt(ax, record: FixationRecord, length: float) -> None:
+    """Panel (b): the first attempt, each axis to its focus range; Q where a view is blocked."""
+    first = record.attempts[0]
+    for side, color in (("left", "C0"), ("right", "C1")):
+        Pf = first.focus_point(side)
+        _camera(ax, first.state, side, 0, color=color, end=Pf if Pf is not None else
+                optic_point(first.state, side) + length * optical_axis(first.state, side),
+                label=f"{side} axis to its focus range")
+    T = first.target_home
+    ax.plot(T[0], T[2], "o", mfc="none", color="C3")
+    ax.annotate("P", (T[0], T[2]), xytext=(6, 4), textcoords="offset points", color="C3")
+    occ = record.occlusions[0] if record.occlusions else None
+    if occ is not None:
+        Q = occ.blocking_point_home
+        ax.plot(Q[0], Q[2], "s", color="C2")
+        ax.annotate(f"Q ({occ.blocked_side} blocked)", (Q[0], Q[2]), xytext=(8, -4),
+                    textcoords="offset points", color="C2", fontsize=9)
+        # the dashed remainder of the blocked camera's axis to P
+        ax.plot([Q[0], T[0]], [Q[2], T[2]], color="C1", ls="--", lw=0.8)
+    ax.legend(loc="lower right", fontsize=7)
+
+
+def _figure2_fixated(ax, record: FixationRecord) -> None:
+    """Panel (c): both axes meeting at the registered fixation point; the stored occluded points."""
+    F = record.fixation_point_home
+    for side, color in (("left", "C0"), ("right", "C1")):
+        _camera(ax, record.fixated_state, side, 0, color=color, end=F)
+    ax.plot(F[0], F[2], "*", color="C2", ms=12)
+    ax.annotate(f"fixation\n{np.linalg.norm(F):.3f} m", (F[0], F[2]), xytext=(8, -18),
+                textcoords="offset points", color="C2", fontsize=9)
+    for o in record.occlusions:
+        ax.plot(o.occluded_point_home[0], o.occluded_point_home[2], "o", mfc="none", color="C3")
+        ax.annotate("stored P (occluded)", (o.occluded_point_home[0], o.occluded_point_home[2]),
+                    xytext=(6, 4), textcoords="offset points", color="C3", fontsize=8)
 
 
 def plot_ncc_curve(record_or_curve, *, ax=None, baseline_m: float = BASELINE_M):

@@ -86,8 +86,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsrlib.observer.fixate import fixation as fixmod
-from vsrlib.observer.cues import focus as focusmod
+from vsrlib.observer.cues.focus_grid import FocusGrid, focus_grid
+from vsrlib.observer.cues.registration import NCC_WINDOW_PX, register_vergence
+from vsrlib.observer.cues.vergence import vergence_point
 from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, HeadState, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
@@ -358,8 +359,8 @@ def focus_grid_points(grid, zoom_m: float, *, image_shape=(512, 512)) -> tuple[n
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 2.3 (depth from focus) and
        5 step 3 (the coarse grid of depth estimates).
     """
-    if not isinstance(grid, focusmod.FocusGrid):
-        raise TypeError(f"grid must be a vsrlib.observer.cues.focus.FocusGrid, got {type(grid).__name__}")
+    if not isinstance(grid, FocusGrid):
+        raise TypeError(f"grid must be a vsrlib.observer.cues.focus_grid.FocusGrid, got {type(grid).__name__}")
     zoom_m = _positive("zoom_m", zoom_m)
     H, W = (int(v) for v in image_shape)
     depth = np.full((H, W), np.nan)
@@ -434,7 +435,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
         if f_number is not None:
             device.move(f_number=f_number)
         state = device.state
-        g = focusmod.focus_grid(device, "left", calibration, grid=grid)
+        g = focus_grid(device, "left", calibration, grid=grid)
         grids.append(g)
         P_left, confidence = focus_grid_points(g, state.zoom, image_shape=(device.sensor_px, device.sensor_px))
         if not np.any(confidence > 0):
@@ -448,7 +449,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
     return _finish(method, out, device, frames0, t0, points, patches, parameters, grids, scan)
 
 
-def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_px: int = fixmod.NCC_WINDOW_PX,
+def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_px: int = NCC_WINDOW_PX,
                        surface_map: SurfaceMap | None = None) -> MethodRun:
     """Depth from vergence alone over a scan: the point of vergence of each fixation.
 
@@ -488,11 +489,11 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
             curves.append(None)
             continue
         device.set_state(step.fixated_state)
-        curve = fixmod.register_vergence(device, half_range_steps=half_range_steps, window_px=window_px)
+        curve = register_vergence(device, half_range_steps=half_range_steps, window_px=window_px)
         curves.append(curve)
         state = device.state
         try:
-            P = fixmod.vergence_point(state, vergence_left=curve.refined_vergence_rad,
+            P = vergence_point(state, vergence_left=curve.refined_vergence_rad,
                                       vergence_right=curve.refined_vergence_rad)
         except ValueError:          # the axes ended parallel: no point of vergence
             continue

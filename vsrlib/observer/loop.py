@@ -108,8 +108,9 @@ import pandas as pd
 from scipy import ndimage
 
 from vsrlib.observer.fixate import fixation as fixmod
+from vsrlib.observer.cues.vergence import aim_at
 from vsrlib.observer.cues.calibration import LensCalibration
-from vsrlib.common.head import MotorLimitError, camera2home
+from vsrlib.common.head import BASELINE_M, MotorLimitError, camera2home
 from vsrlib.observer.estimate.stereo import LocalSurface, estimate_local_surface
 from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
 from vsrlib.observer.map.surface_map import (FIELD_OF_INTEREST_RAD, SurfaceMap, angles_from_points, check_field,
@@ -494,7 +495,7 @@ def searched_without_estimate(local_surface: LocalSurface, keep: np.ndarray, sur
         return out
     r, c = np.nonzero(searched)
     zoom = local_surface.state.zoom
-    depth = focal_length_px(zoom) * fixmod.BASELINE_M / prior[r, c]
+    depth = focal_length_px(zoom) * BASELINE_M / prior[r, c]
     P_left = pixel_directions(zoom, rows[r, 0], cols[0, c]) * depth[:, None]
     az, el, _ = angles_from_points(transform_points(local_surface.left_cam2home, P_left))
     rr, cc, inside = surface_map.cell_index(az, el)
@@ -623,7 +624,7 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     clearance = _float_option("clearance", clearance, hi=math.radians(10.0))
     samples = _int_option("samples", samples, minimum=1, maximum=101)
     target = np.asarray(target_home, float)
-    aim = fixmod.aim_at(target)
+    aim = aim_at(target)
     frames0 = device.frames_grabbed
     device.move(**aim.command())
     seen, estimate = fixmod.initial_target_from_left_centre(device, calibration, zoom_m=zoom_m, f_number=f_number,

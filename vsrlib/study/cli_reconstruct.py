@@ -134,7 +134,7 @@ def reconstruction_metrics(world, reconstruction, *, table: pd.DataFrame | None 
     ``full_grid_coverage_by_fixation`` when the run's mode is 'full_grid'.
     """
     from vsrlib import evaluate
-    from vsrlib.observer.fixate.fixation import optic_point
+    from vsrlib.observer.cues.vergence import optic_point
 
     field = tuple(field if field is not None else reconstruction.parameters["field_rad"])
     if table is None:

@@ -40,7 +40,9 @@ import numpy as np
 
 from vsrlib.common import head as headmod
 from vsrlib.observer.cues.calibration import CalibrationError, LensCalibration
-from vsrlib.observer.cues.focus import CRITERIA, fit_peak, search_focus, sweep_criteria
+from vsrlib.observer.cues.focus_criteria import CRITERIA
+from vsrlib.observer.cues.focus_peak import fit_peak
+from vsrlib.observer.cues.focus_search import search_focus, sweep_criteria
 from vsrlib.common.head import SIDES, HeadState, MotorLimitError
 from vsrlib.common.optics import centre_window
 

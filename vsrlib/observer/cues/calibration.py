@@ -4,7 +4,8 @@ The paper had no datasheet it trusted: "a test object was placed at a sequence o
 distances from one camera. The maximum of the focus criterion function was found for each
 distance, and least squares methods were used to fit a model based on the lens equation to
 these data" (Section 6.1). This module is that fit and its bookkeeping; the measurement
-itself (finding the best step at each distance) is :func:`vsrlib.observer.cues.focus.calibrate_focus`.
+itself (finding the best step at each distance) is
+:func:`vsrlib.observer.cues.focus_calibration.calibrate_focus`.
 
 Model (the datasheet's form, :class:`vsrlib.common.optics.FocusMotor`): at focal length f the
 lens-to-sensor distance at motor step n is
@@ -365,7 +366,8 @@ class LensCalibration:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"focus calibration file {str(path)!r} does not exist; run notebook "
-                                    "02_focus_search (or vsrlib.observer.cues.focus.calibrate_focus) to make it")
+                                    "02_focus_search (or vsrlib.observer.cues.focus_calibration.calibrate_focus) "
+                                    "to make it")
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -374,74 +376,108 @@ class LensCalibration:
 
     @classmethod
     def from_dict(cls, data, *, source: str = "<dict>") -> "LensCalibration":
-        """Build from the structure :meth:`as_dict` makes, validating it."""
+        """Build from the structure :meth:`as_dict` makes, validating it.
+
+        Raises
+        ------
+        CalibrationError
+            A wrong format or version, or a missing, mistyped or implausible field; the
+            message names ``source`` and the field.
+        """
         def fail(where, msg):
             raise CalibrationError(f"{source}: {where}: {msg}")
 
-        if not isinstance(data, dict):
-            fail("top level", f"expected a JSON object, got {type(data).__name__}")
-        if data.get("format") != CALIBRATION_FORMAT:
-            fail("format", f"expected {CALIBRATION_FORMAT!r}, got {data.get('format')!r}")
-        if data.get("version") != CALIBRATION_VERSION:
-            fail("version", f"expected {CALIBRATION_VERSION}, got {data.get('version')!r}")
-        side = data.get("side")
-        if side not in SIDES:
-            fail("side", f"expected one of {SIDES}, got {side!r}")
-        items = data.get("calibrations")
-        if not isinstance(items, list) or not items:
-            fail("calibrations", f"expected a non-empty list, got {items!r}")
-        required = {"zoom_steps": int, "zoom_m": float, "offset_m": float, "gain_m_per_step": float,
-                    "reference_focal_length_m": float, "distances_m": list, "steps": list}
-        optional = {"rms_residual_m": float, "f_number": float, "criterion": str, "window": int, "frames": int}
+        side, items = _check_header(data, fail)
         cals = []
         for i, item in enumerate(items):
-            where = f"calibrations[{i}]"
-            if not isinstance(item, dict):
-                fail(where, f"expected an object, got {type(item).__name__}")
-            unknown = set(item) - set(required) - set(optional)
-            if unknown:
-                fail(where, f"unknown keys {sorted(unknown)} (allowed: {sorted(set(required) | set(optional))})")
-            values = {}
-            for key, typ in list(required.items()) + list(optional.items()):
-                if key not in item:
-                    if key in required:
-                        fail(where, f"missing required key {key!r}")
-                    continue
-                v = item[key]
-                if typ is float:
-                    if v is None and key in optional:
-                        continue
-                    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                        fail(f"{where}.{key}", f"expected a finite number, got {v!r}")
-                    v = float(v)
-                elif typ is int:
-                    if isinstance(v, bool) or not isinstance(v, int):
-                        fail(f"{where}.{key}", f"expected an integer, got {v!r}")
-                elif typ is list:
-                    if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, (int, float))
-                                                      or not math.isfinite(x) for x in v):
-                        fail(f"{where}.{key}", f"expected a list of finite numbers, got {v!r}")
-                elif not isinstance(v, typ):
-                    fail(f"{where}.{key}", f"expected a {typ.__name__}, got {v!r}")
-                values[key] = v
-            zoom_steps = values.pop("zoom_steps")
-            try:
-                cal = FocusCalibration(
-                    zoom_m=values["zoom_m"], offset_m=values["offset_m"], gain_m_per_step=values["gain_m_per_step"],
-                    rms_residual_m=values.get("rms_residual_m", float("nan")),
-                    reference_focal_length_m=values["reference_focal_length_m"],
-                    distances_m=tuple(values["distances_m"]), steps=tuple(values["steps"]),
-                    f_number=values.get("f_number", float("nan")), criterion=values.get("criterion", ""),
-                    window=values.get("window", 0), frames=values.get("frames", 0))
-            except (ValueError, TypeError) as exc:
-                fail(where, str(exc))
-            if cal.zoom_steps != zoom_steps:
-                fail(f"{where}.zoom_steps", f"{zoom_steps} does not match zoom_m {cal.zoom_m} (key {cal.zoom_steps})")
-            if any(not 0 <= s <= FOCUS_STEPS for s in cal.steps):
-                fail(f"{where}.steps", f"focus steps must lie in 0..{FOCUS_STEPS}, got {list(cal.steps)}")
-            if any(d <= cal.zoom_m for d in cal.distances_m):
-                fail(f"{where}.distances_m", f"distances must exceed the focal length, got {list(cal.distances_m)}")
-            if zoom_steps in {c.zoom_steps for c in cals}:
-                fail(f"{where}.zoom_steps", f"zoom {zoom_steps} appears twice")
+            cal = _calibration_from_item(item, f"calibrations[{i}]", fail)
+            if cal.zoom_steps in {c.zoom_steps for c in cals}:
+                fail(f"calibrations[{i}].zoom_steps", f"zoom {cal.zoom_steps} appears twice")
             cals.append(cal)
         return cls.from_calibrations(cals, side=side)
+
+
+# ------------------------------------------------------------- reading a calibration
+_REQUIRED_FIELDS = {"zoom_steps": int, "zoom_m": float, "offset_m": float, "gain_m_per_step": float,
+                    "reference_focal_length_m": float, "distances_m": list, "steps": list}
+"""Keys every stored FocusCalibration has, and their JSON types."""
+_OPTIONAL_FIELDS = {"rms_residual_m": float, "f_number": float, "criterion": str, "window": int, "frames": int}
+"""Keys a stored FocusCalibration may have (a float may be null: NaN)."""
+
+
+def _check_header(data, fail) -> tuple[str, list]:
+    """The side and the list of calibrations of a stored LensCalibration, format and version checked."""
+    if not isinstance(data, dict):
+        fail("top level", f"expected a JSON object, got {type(data).__name__}")
+    if data.get("format") != CALIBRATION_FORMAT:
+        fail("format", f"expected {CALIBRATION_FORMAT!r}, got {data.get('format')!r}")
+    if data.get("version") != CALIBRATION_VERSION:
+        fail("version", f"expected {CALIBRATION_VERSION}, got {data.get('version')!r}")
+    side = data.get("side")
+    if side not in SIDES:
+        fail("side", f"expected one of {SIDES}, got {side!r}")
+    items = data.get("calibrations")
+    if not isinstance(items, list) or not items:
+        fail("calibrations", f"expected a non-empty list, got {items!r}")
+    return side, items
+
+
+def _field_value(key: str, typ: type, v, where: str, fail):
+    """One stored field, type-checked (a float as ``float``); ``fail`` names ``where.key``."""
+    if typ is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            fail(f"{where}.{key}", f"expected a finite number, got {v!r}")
+        return float(v)
+    if typ is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            fail(f"{where}.{key}", f"expected an integer, got {v!r}")
+    elif typ is list:
+        if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, (int, float))
+                                          or not math.isfinite(x) for x in v):
+            fail(f"{where}.{key}", f"expected a list of finite numbers, got {v!r}")
+    elif not isinstance(v, typ):
+        fail(f"{where}.{key}", f"expected a {typ.__name__}, got {v!r}")
+    return v
+
+
+def _item_values(item, where: str, fail) -> dict:
+    """The fields of one stored FocusCalibration, every key known and every value type-checked."""
+    if not isinstance(item, dict):
+        fail(where, f"expected an object, got {type(item).__name__}")
+    allowed = set(_REQUIRED_FIELDS) | set(_OPTIONAL_FIELDS)
+    unknown = set(item) - allowed
+    if unknown:
+        fail(where, f"unknown keys {sorted(unknown)} (allowed: {sorted(allowed)})")
+    values = {}
+    for key, typ in list(_REQUIRED_FIELDS.items()) + list(_OPTIONAL_FIELDS.items()):
+        if key not in item:
+            if key in _REQUIRED_FIELDS:
+                fail(where, f"missing required key {key!r}")
+            continue
+        if typ is float and item[key] is None and key in _OPTIONAL_FIELDS:
+            continue
+        values[key] = _field_value(key, typ, item[key], where, fail)
+    return values
+
+
+def _calibration_from_item(item, where: str, fail) -> FocusCalibration:
+    """One stored FocusCalibration, validated: fields, zoom key, steps and distances in range."""
+    values = _item_values(item, where, fail)
+    zoom_steps = values.pop("zoom_steps")
+    try:
+        cal = FocusCalibration(
+            zoom_m=values["zoom_m"], offset_m=values["offset_m"], gain_m_per_step=values["gain_m_per_step"],
+            rms_residual_m=values.get("rms_residual_m", float("nan")),
+            reference_focal_length_m=values["reference_focal_length_m"],
+            distances_m=tuple(values["distances_m"]), steps=tuple(values["steps"]),
+            f_number=values.get("f_number", float("nan")), criterion=values.get("criterion", ""),
+            window=values.get("window", 0), frames=values.get("frames", 0))
+    except (ValueError, TypeError) as exc:
+        fail(where, str(exc))
+    if cal.zoom_steps != zoom_steps:
+        fail(f"{where}.zoom_steps", f"{zoom_steps} does not match zoom_m {cal.zoom_m} (key {cal.zoom_steps})")
+    if any(not 0 <= s <= FOCUS_STEPS for s in cal.steps):
+        fail(f"{where}.steps", f"focus steps must lie in 0..{FOCUS_STEPS}, got {list(cal.steps)}")
+    if any(d <= cal.zoom_m for d in cal.distances_m):
+        fail(f"{where}.distances_m", f"distances must exceed the focal length, got {list(cal.distances_m)}")
+    return cal

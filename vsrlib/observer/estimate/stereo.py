@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsrlib.observer.cues import focus
+from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
 from vsrlib.observer.cues.matching import BACKENDS, disparity_to_points, match_seeded
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
@@ -577,9 +577,9 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
 
     grid_left = grid_right = None
     if mode in ("paper", "full_grid"):
-        grid_left = focus.focus_grid(device, "left", calibration, grid=grid)
+        grid_left = focus_grid(device, "left", calibration, grid=grid)
         if right_grid:
-            grid_right = focus.focus_grid(device, "right", calibration, grid=grid)
+            grid_right = focus_grid(device, "right", calibration, grid=grid)
     if mode == "paper":
         seeds = paper_seeds(grid_left.depth_m, fixation_depth, fixation_cell, relative_width=relative_width)
     elif mode == "full_grid":
