@@ -252,5 +252,3 @@ def texture_snr(window) -> float:
     g = _as_window(window)
     noise = max(noise_sigma_estimate(g), 0.5)  # 8-bit rounding alone is ~0.3 grey levels
     return float(np.var(g) / noise ** 2)
-
-

@@ -197,7 +197,6 @@ def _aperture_for(f_number_wanted: float, working: int, limit: int | None) -> in
     return int(min(round(f_number_wanted), limit, _f_steps(F_NUMBER_MAX)))
 
 
-
 @dataclass
 class _Search:
     """One focus search: what it may do, and every sample it has grabbed.

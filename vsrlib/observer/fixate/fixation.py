@@ -226,8 +226,6 @@ def _next_target(attempt: FixationAttempt, tried: list, tol: float):
     return None, occlusion, "stop: every point the focus ranges indicate has been tried"
 
 
-
-
 def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement: float = DEFAULT_AGREEMENT,
            zoom_m: float = FIXATION_ZOOM_M, f_number: float = FIXATION_F_NUMBER,
            focus_options: dict | None = None, ncc_half_range_steps: int = 8,
