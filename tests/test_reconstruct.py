@@ -18,7 +18,7 @@ from vsrlib.observer import loop as rc
 from vsrlib.observer.estimate import merge_filter as mf
 from vsrlib.observer.select.map_check import map_occlusion_check
 from vsrlib.observer.select.targets import TargetWeights
-from vsrlib.observer.fixate.fixation import optic_point
+from vsrlib.observer.cues.vergence import optic_point
 from vsrlib.common.head import HeadState, camera2home
 from vsrlib.observer.cues.matching.triangulate import disparity_to_points
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px

@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from vsrlib.observer.fixate.fixation import FixationAttempt, FixationRecord, optic_point, optical_axis, vergence_point
+from vsrlib.observer.cues.vergence import optic_point, optical_axis, vergence_point
+from vsrlib.observer.fixate.record import FixationAttempt, FixationRecord
 from vsrlib.common.head import SIDES, HeadState, head2home
 
 __all__ = [
@@ -198,14 +199,14 @@ def calibrate_for_fixation(*, seed: int = 0, quick: bool = False, distances_m=No
 
     For a notebook or test that runs without notebook 02's calibration file: the
     target rig is :func:`vsrlib.world.rig.calibration_target`, the measurement and
-    fit :func:`vsrlib.observer.cues.focus.calibrate_focus`. The distances bracket the lab scene
+    fit :func:`vsrlib.observer.cues.focus_calibration.calibrate_focus`. The distances bracket the lab scene
     (1.5 to 4.5 m; three in quick mode).
 
     Returns
     -------
     calibration : vsrlib.observer.cues.calibration.LensCalibration
     """
-    from vsrlib.observer.cues.focus import calibrate_focus
+    from vsrlib.observer.cues.focus_calibration import calibrate_focus
     from vsrlib.world.rig import calibration_target
 
     if distances_m is None:

@@ -3,7 +3,7 @@
 Builds the calibration target of Section 6.1 (a textured frontal plane placed at known
 distances), runs the observer's focus search and calibration on it, and compares the
 results with the true distances and the hidden focus motor. The observer code in
-:mod:`vsrlib.observer.cues.focus` never sees any of this: it is handed only ``world.device``.
+:mod:`vsrlib.observer.cues.focus_search` never sees any of this: it is handed only ``world.device``.
 
 References
 ----------
@@ -14,8 +14,6 @@ References
 from __future__ import annotations
 
 import math
-import tomllib
-from pathlib import Path
 
 import numpy as np
 
@@ -23,7 +21,6 @@ from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, HeadState, command
 from vsrlib.world.render import VirtualHead, centre_window, check_window
 from vsrlib.world.rig import calibration_rig, check_target_distance
-from vsrlib.world.scene import load_scene, scene_from_dict
 
 __all__ = [
     "true_focus_step", "window_depth",
@@ -89,7 +86,7 @@ def calibration_errors(calibration: LensCalibration, world: VirtualHead, distanc
 def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: float = 0.105, f_number: float = 2.8,
                         noise_sigma: float = 1.0, criteria=("tenengrad",), seed: int = 0, texture_seed: int = 41,
                         side: str = "left", **search_options) -> list[dict]:
-    """Run :func:`vsrlib.observer.cues.focus.search_focus` on the target at each true distance; compare.
+    """Run :func:`vsrlib.observer.cues.focus_search.search_focus` on the target at each true distance; compare.
 
     The target uses a texture (``texture_seed``) different from the calibration's, so the
     errors include the effect of a new surface pattern.
@@ -101,7 +98,7 @@ def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: fl
         noise_sigma, found, step, true_step, depth_m, rel_error (signed fraction, NaN if
         not found), confidence, frames.
     """
-    from vsrlib.observer.cues.focus import search_focus  # observer code, run here on the world's device
+    from vsrlib.observer.cues.focus_search import search_focus  # observer code, run here on the world's device
 
     rows = []
     for i, d in enumerate(distances_m):
@@ -169,7 +166,7 @@ def lab_focus_states(world: VirtualHead, *, zoom_m: float = 0.105, f_number: flo
 
 
 def focus_grid_truth(grid, world: VirtualHead, side: str, state: HeadState | None = None) -> dict:
-    """True depths of a :class:`vsrlib.observer.cues.focus.FocusGrid`'s cells, and the grid's errors.
+    """True depths of a :class:`vsrlib.observer.cues.focus_grid.FocusGrid`'s cells, and the grid's errors.
 
     Returns
     -------
@@ -199,14 +196,15 @@ def criterion_curves(world: VirtualHead, state: HeadState, *, side: str = "left"
     """Every criterion against focus step at one head state, with the true best step.
 
     Steps: every step within ``near`` of the true best step, every ``coarse_spacing``
-    elsewhere. One frame per step serves all criteria (:func:`vsrlib.observer.cues.focus.sweep_criteria`).
+    elsewhere. One frame per step serves all criteria (:func:`vsrlib.observer.cues.focus_search.sweep_criteria`).
 
     Returns
     -------
     dict
         {"steps", "values" {criterion: (n,)}, "true_step", "depth_m"}.
     """
-    from vsrlib.observer.cues.focus import CRITERIA, sweep_criteria
+    from vsrlib.observer.cues.focus_criteria import CRITERIA
+    from vsrlib.observer.cues.focus_search import sweep_criteria
 
     world.device.set_state(state)
     depth = window_depth(world, side, window, state)
@@ -228,7 +226,7 @@ def lab_search_errors(world: VirtualHead, calibration: LensCalibration, *, zoom_
     dict
         name -> {"result" (FocusResult), "true_step", "true_depth_m", "rel_error"}.
     """
-    from vsrlib.observer.cues.focus import search_focus
+    from vsrlib.observer.cues.focus_search import search_focus
 
     out = {}
     for name, (state, depth) in lab_focus_states(world, zoom_m=zoom_m, f_number=f_number).items():

@@ -24,7 +24,7 @@ are its own -- and builds its own map from one cue only:
 
 ``focus_only``
     At each stereo head state, one focus depth grid of the left image
-    (:func:`vsrlib.observer.cues.focus.focus_grid`, the paper's 10 x 10, Section 6.3). Each cell's
+    (:func:`vsrlib.observer.cues.focus_grid.focus_grid`, the paper's 10 x 10, Section 6.3). Each cell's
     depth is given to every pixel of the cell (:func:`focus_grid_points`), not only to
     its centre ray. The focus criterion is computed over the whole cell window, so the
     estimate is a statement about the cell (the depth of the texture that dominates it),
@@ -38,9 +38,9 @@ are its own -- and builds its own map from one cue only:
     baseline near depth edges, noisier inside surfaces.
 ``vergence_only``
     At each fixated state (105 mm, symmetric vergence), the vergence registration of
-    Section 2.2.2 (:func:`vsrlib.observer.fixate.fixation.register_vergence`: NCC of the centre windows
+    Section 2.2.2 (:func:`vsrlib.observer.cues.registration.register_vergence`: NCC of the centre windows
     over vergence steps) and the point of vergence of the sub-step vergence
-    (:func:`vsrlib.observer.fixate.fixation.vergence_point`): one point per fixation. Its coverage is
+    (:func:`vsrlib.observer.cues.vergence.vergence_point`): one point per fixation. Its coverage is
     tiny by nature (a point per fixation), and that is the finding.
 ``stereo_frontal``
     At each stereo head state, the same seeded stereo module and the same merge filter
@@ -86,8 +86,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from vsrlib.observer.fixate import fixation as fixmod
-from vsrlib.observer.cues import focus as focusmod
+from vsrlib.observer.cues.focus_grid import FocusGrid, focus_grid
+from vsrlib.observer.cues.registration import NCC_WINDOW_PX, register_vergence
+from vsrlib.observer.cues.vergence import vergence_point
 from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, HeadState, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
@@ -342,7 +343,7 @@ def focus_grid_points(grid, zoom_m: float, *, image_shape=(512, 512)) -> tuple[n
     Parameters
     ----------
     grid : FocusGrid
-        From :func:`vsrlib.observer.cues.focus.focus_grid`.
+        From :func:`vsrlib.observer.cues.focus_grid.focus_grid`.
     zoom_m : float, m
         Focal length the grid was measured at.
     image_shape : (int, int)
@@ -359,8 +360,8 @@ def focus_grid_points(grid, zoom_m: float, *, image_shape=(512, 512)) -> tuple[n
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 2.3 (depth from focus) and
        5 step 3 (the coarse grid of depth estimates).
     """
-    if not isinstance(grid, focusmod.FocusGrid):
-        raise TypeError(f"grid must be a vsrlib.observer.cues.focus.FocusGrid, got {type(grid).__name__}")
+    if not isinstance(grid, FocusGrid):
+        raise TypeError(f"grid must be a vsrlib.observer.cues.focus_grid.FocusGrid, got {type(grid).__name__}")
     zoom_m = _positive("zoom_m", zoom_m)
     H, W = (int(v) for v in image_shape)
     depth = np.full((H, W), np.nan)
@@ -389,7 +390,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
 
     At each step's stereo head state (vergence zero, 17.5 mm) the left lens sweeps its
     focus and every cell of an n x m grid finds its in-focus distance
-    (:func:`vsrlib.observer.cues.focus.focus_grid`); :func:`focus_grid_points` gives each cell's depth
+    (:func:`vsrlib.observer.cues.focus_grid.focus_grid`); :func:`focus_grid_points` gives each cell's depth
     to its pixels, and the points are merged into a map as cue 'focus'. No stereo, no
     vergence.
 
@@ -435,7 +436,7 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
         if f_number is not None:
             device.move(f_number=f_number)
         state = device.state
-        g = focusmod.focus_grid(device, "left", calibration, grid=grid)
+        g = focus_grid(device, "left", calibration, grid=grid)
         grids.append(g)
         P_left, confidence = focus_grid_points(g, state.zoom, image_shape=(device.sensor_px, device.sensor_px))
         if not np.any(confidence > 0):
@@ -449,14 +450,14 @@ def scan_focus_only(device, calibration: LensCalibration, scan: Scan, *, grid=(1
     return _finish(method, out, device, frames0, t0, points, patches, parameters, grids, scan)
 
 
-def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_px: int = fixmod.NCC_WINDOW_PX,
+def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_px: int = NCC_WINDOW_PX,
                        surface_map: SurfaceMap | None = None) -> MethodRun:
     """Depth from vergence alone over a scan: the point of vergence of each fixation.
 
     At each step's fixated state (full zoom, symmetric vergence) the vergence is
-    registered by NCC of the centre windows (:func:`vsrlib.observer.fixate.fixation.register_vergence`)
+    registered by NCC of the centre windows (:func:`vsrlib.observer.cues.registration.register_vergence`)
     and the point of vergence at the sub-step vergence
-    (:func:`vsrlib.observer.fixate.fixation.vergence_point`) is one map point, cue 'vergence'.
+    (:func:`vsrlib.observer.cues.vergence.vergence_point`) is one map point, cue 'vergence'.
 
     Parameters
     ----------
@@ -464,7 +465,7 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
         A fresh device on the scene.
     scan : Scan
     half_range_steps, window_px : int
-        Options of :func:`vsrlib.observer.fixate.fixation.register_vergence`.
+        Options of :func:`vsrlib.observer.cues.registration.register_vergence`.
     surface_map : SurfaceMap, optional
         A map whose grid to copy.
 
@@ -489,11 +490,11 @@ def scan_vergence_only(device, scan: Scan, *, half_range_steps: int = 8, window_
             curves.append(None)
             continue
         device.set_state(step.fixated_state)
-        curve = fixmod.register_vergence(device, half_range_steps=half_range_steps, window_px=window_px)
+        curve = register_vergence(device, half_range_steps=half_range_steps, window_px=window_px)
         curves.append(curve)
         state = device.state
         try:
-            P = fixmod.vergence_point(state, vergence_left=curve.refined_vergence_rad,
+            P = vergence_point(state, vergence_left=curve.refined_vergence_rad,
                                       vergence_right=curve.refined_vergence_rad)
         except ValueError:          # the axes ended parallel: no point of vergence
             continue

@@ -7,7 +7,7 @@ units for people (degrees, millimetres, motor steps, f-number) and converted to
 radians and metres for :func:`vsrlib.common.head.command`; the live left and right images
 (what :meth:`HeadDevice.grab` returns, with the 48 x 48 focus window outlined); the
 focus criterion of that window in each camera (Section 6.3); a focus sweep of the
-window against focus step; an autofocus (:func:`vsrlib.observer.cues.focus.search_focus`); and a
+window against focus step; an autofocus (:func:`vsrlib.observer.cues.focus_search.search_focus`); and a
 button that runs one exploratory fixation (:func:`vsrlib.observer.fixate.fixation.fixate`, Section 5
 step 2) and one local surface (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface`, step 3)
 and shows the patch in 3-D.
@@ -40,7 +40,9 @@ import numpy as np
 
 from vsrlib.common import head as headmod
 from vsrlib.observer.cues.calibration import CalibrationError, LensCalibration
-from vsrlib.observer.cues.focus import CRITERIA, fit_peak, search_focus, sweep_criteria
+from vsrlib.observer.cues.focus_criteria import CRITERIA
+from vsrlib.observer.cues.focus_peak import fit_peak
+from vsrlib.observer.cues.focus_search import search_focus, sweep_criteria
 from vsrlib.common.head import SIDES, HeadState, MotorLimitError
 from vsrlib.common.optics import centre_window
 
@@ -237,7 +239,7 @@ def focus_sweep(device, calibration: LensCalibration | None = None, *, steps=Non
     samples : int
         Number of steps when ``steps`` is not given (3..1001).
     criterion : str
-        A name from :data:`vsrlib.observer.cues.focus.CRITERIA`.
+        A name from :data:`vsrlib.observer.cues.focus_criteria.CRITERIA`.
     window : (row, col, height, width), optional
         Default: the centre 48 x 48 window.
 
@@ -475,7 +477,7 @@ class ExploreHead:
         The observer's focus calibration (for autofocus, sweep depths and fixation).
     criterion : str
         Focus criterion shown for the centre window (a name of
-        :data:`vsrlib.observer.cues.focus.CRITERIA`).
+        :data:`vsrlib.observer.cues.focus_criteria.CRITERIA`).
     sweep_samples : int
         Default number of steps of a focus sweep.
     stereo_mode : str
@@ -773,7 +775,7 @@ class ExploreHead:
         -------
         dict[str, FocusResult]
             The focus motors are left at each camera's best step (see
-            :func:`vsrlib.observer.cues.focus.search_focus`).
+            :func:`vsrlib.observer.cues.focus_search.search_focus`).
         """
         out = {side: search_focus(self.device, side, self.calibration, window=self.window) for side in SIDES}
         self.sync_controls()

@@ -3,7 +3,7 @@
 "To derive a mapping from focus settings to depth, a test object was placed at a
 sequence of known distances from one camera." The rig builds, for each distance, a
 world in which the target of ``scenes/calibration.toml`` (a textured frontal plane)
-stands at that distance; the observer's calibration (:func:`vsrlib.observer.cues.focus.calibrate_focus`)
+stands at that distance; the observer's calibration (:func:`vsrlib.observer.cues.focus_calibration.calibrate_focus`)
 is handed only each world's ``.device`` and the nominal distance.
 
 References
@@ -83,7 +83,7 @@ def calibration_rig(distance_m: float, *, seed: int = 0, noise_sigma: float = 1.
 
 def calibration_target(*, seed: int = 0, noise_sigma: float = 1.0, texture_seed: int | None = None,
                        scene_path=None):
-    """A ``place_target(distance_m) -> HeadDevice`` for :func:`vsrlib.observer.cues.focus.calibrate_focus`.
+    """A ``place_target(distance_m) -> HeadDevice`` for :func:`vsrlib.observer.cues.focus_calibration.calibrate_focus`.
 
     Each placement is a new world with its own noise seed (derived from ``seed`` and the
     distance in millimetres), so no two placements share noise.

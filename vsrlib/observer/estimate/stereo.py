@@ -2,7 +2,7 @@
 
 :func:`estimate_local_surface` is the whole of step 3: vergence to zero and the lenses
 to 17.5 mm (Section 6.2), the focus grids of both images
-(:func:`vsrlib.observer.cues.focus.focus_grid`), the seeds
+(:func:`vsrlib.observer.cues.focus_grid.focus_grid`), the seeds
 (:mod:`vsrlib.observer.estimate.seeds`), one parallel pair focused at the fixation
 depth, and :func:`match_pair` (prior, seeded matcher, points in the left camera and
 home frames). :func:`reseed` matches the same pair again with other seeds, grabbing
@@ -24,7 +24,7 @@ from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
 from vsrlib.common.transforms import invert_transform, transform_points
 from vsrlib.common.validate import check_number, check_point3
-from vsrlib.observer.cues import focus
+from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.observer.cues.matching.result import check_pair
 from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
 from vsrlib.observer.cues.matching.triangulate import disparity_to_points
@@ -348,9 +348,9 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
 
     grid_left = grid_right = None
     if mode in ("paper", "full_grid"):
-        grid_left = focus.focus_grid(device, "left", calibration, grid=grid)
+        grid_left = focus_grid(device, "left", calibration, grid=grid)
         if right_grid:
-            grid_right = focus.focus_grid(device, "right", calibration, grid=grid)
+            grid_right = focus_grid(device, "right", calibration, grid=grid)
     uniform_depth_m = f_px * BASELINE_M / float(uniform_disparity_px) if mode == "uniform" else None
     seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
                             relative_width=relative_width, min_confidence=min_confidence,

@@ -28,6 +28,7 @@ from vsrlib.common.head import camera2home
 from vsrlib.common.transforms import rotation_y
 from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.calibration import LensCalibration
+from vsrlib.observer.cues.vergence import aim_at
 from vsrlib.observer.fixate import fixation as fixmod
 from vsrlib.observer.map.occlusion import line_of_sight_blocked
 from vsrlib.observer.map.surface_map import SurfaceMap
@@ -131,7 +132,7 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     """Aim at a target, range the left image centre by focus, and ask the map (Section 6.3).
 
     The head is aimed at the target with symmetric vergence
-    (:func:`vsrlib.observer.fixate.fixation.aim_at`), both lenses zoomed to ``zoom_m`` at
+    (:func:`vsrlib.observer.cues.vergence.aim_at`), both lenses zoomed to ``zoom_m`` at
     ``f_number``; the left camera finds the range along its optical axis by focus
     (:func:`vsrlib.observer.fixate.fixation.initial_target_from_left_centre`). The point found is
     compared with the composite map before the right camera is focused: if the map
@@ -157,7 +158,7 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     zoom_m, f_number : float
         Lens settings of the check (the fixation's, 105 mm f/2.8 by default).
     focus_options : dict, optional
-        Passed to :func:`vsrlib.observer.cues.focus.search_focus`.
+        Passed to :func:`vsrlib.observer.cues.focus_search.search_focus`.
 
     Returns
     -------
@@ -179,7 +180,7 @@ def map_occlusion_check(device, calibration: LensCalibration, surface_map: Surfa
     clearance = check_number("clearance", clearance, lo=0.0, hi=math.radians(10.0))
     samples = check_number("samples", samples, lo=1, hi=101, integer=True)
     target = np.asarray(target_home, float)
-    aim = fixmod.aim_at(target)
+    aim = aim_at(target)
     frames0 = device.frames_grabbed
     device.move(**aim.command())
     seen, estimate = fixmod.initial_target_from_left_centre(device, calibration, zoom_m=zoom_m, f_number=f_number,
