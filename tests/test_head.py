@@ -58,13 +58,34 @@ def test_pinhole_key_ignores_focus_and_aperture():
     assert a.key("right") == command(a, vergence_left=0.01).key("right")
 
 
-@pytest.mark.parametrize("commands", [
-    dict(pan=90 * DEG), dict(pan=-90 * DEG), dict(tilt=30 * DEG), dict(tilt=-30 * DEG),
-    dict(vergence=0.0), dict(vergence=15 * DEG), dict(zoom=0.0175), dict(zoom=0.105),
-    dict(focus=0), dict(focus=FOCUS_STEPS), dict(f_number=1.4), dict(f_number=16.0),
-])
-def test_travel_limits_are_reachable(commands):
-    command(HeadState(), **commands)
+# each travel limit, how to read it back from the state, one step of that motor, and which
+# side of the range it is (+1: the upper limit, -1: the lower)
+TRAVEL_LIMITS = [
+    ("pan", 90 * DEG, lambda s: [s.pan], PAN_STEP_RAD, +1),
+    ("pan", -90 * DEG, lambda s: [s.pan], PAN_STEP_RAD, -1),
+    ("tilt", 30 * DEG, lambda s: [s.tilt], TILT_STEP_RAD, +1),
+    ("tilt", -30 * DEG, lambda s: [s.tilt], TILT_STEP_RAD, -1),
+    ("vergence", 0.0, lambda s: [s.vergence_left, s.vergence_right], VERGENCE_STEP_RAD, -1),
+    ("vergence", 15 * DEG, lambda s: [s.vergence_left, s.vergence_right], VERGENCE_STEP_RAD, +1),
+    ("zoom", 0.0175, lambda s: [s.zoom], 1e-5, -1),
+    ("zoom", 0.105, lambda s: [s.zoom], 1e-5, +1),
+    ("focus", 0, lambda s: [s.focus("left"), s.focus("right")], 1.0, -1),
+    ("focus", FOCUS_STEPS, lambda s: [s.focus("left"), s.focus("right")], 1.0, +1),
+    ("f_number", 1.4, lambda s: [s.f_number], 0.01, -1),
+    ("f_number", 16.0, lambda s: [s.f_number], 0.01, +1),
+]
+
+
+@pytest.mark.parametrize("motor, limit, read_back, step, side", TRAVEL_LIMITS)
+def test_travel_limits_are_reachable(motor, limit, read_back, step, side):
+    """Each limit is reached exactly (within rounding) and one step beyond it is refused."""
+    state = command(HeadState(), **{motor: limit})
+    for reached in read_back(state):
+        assert reached == pytest.approx(limit, abs=1e-9 + 1e-6 * step)
+    # the focus motor takes whole steps only; the others round, so go one and a half steps out
+    beyond = limit + side * (1 if motor == "focus" else 1.5 * step)
+    with pytest.raises(MotorLimitError, match="outside the travel limits"):
+        command(HeadState(), **{motor: beyond})
 
 
 # ------------------------------------------------------------------ limit refusals

@@ -391,40 +391,73 @@ def test_bad_pixel_rate_and_density_by_hand():
         density(estimate, np.full((2, 2), np.inf))
 
 
-def test_motorcycle_seeded_no_worse_than_full_range_sgbm():
-    # The issue's question at full size (about 2 s): with the coarse prior both
-    # seeded backends' bad-2.0 are no worse than full-range SGBM's (measured
-    # numpy 0.183, opencv 0.181 with its lattice evidence test, SGBM 0.184 at
-    # half_width 15; 0.01 of slack for library changes).  Their times are
-    # compared in benchmarks/bench_stereo.py (speed belongs in benchmarks).
+def test_motorcycle_oracle_and_pair_priors_against_full_range_sgbm():
+    # The issue's question at full size (about 4 s). With the ORACLE prior (cell medians of
+    # the truth) both seeded backends' bad-2.0 are no worse than full-range SGBM's: measured
+    # numpy 0.1828, opencv 0.1811, SGBM 0.1835 (margins 0.0007 and 0.0024), so no slack is
+    # allowed. With the prior from the pair itself (a 4x reduced SGBM match, no truth read)
+    # the seeded matcher is worse: measured opencv 0.1943, numpy 0.1964, i.e. 0.011 and 0.013
+    # above SGBM; the bound (0.03 above) catches a pair prior that stops working, the lower
+    # one a pair prior that secretly reads the truth. Times are in benchmarks/bench_stereo.py.
     table = compare_on_motorcycle().set_index("method")
     assert table.attrs["image_shape"] == (500, 741)
-    assert list(table.index) == ["seeded_numpy", "seeded_opencv", "sgbm_full"]
-    for method in ("seeded_numpy", "seeded_opencv"):
-        assert table.loc[method, "bad2"] <= table.loc["sgbm_full", "bad2"] + 0.01, method
-        assert table.loc[method, "density"] >= table.loc["sgbm_full", "density"] - 0.02, method
-    # the seeded search costs fewer evaluations than the full range
-    assert table.loc["seeded_opencv", "evaluations"] < table.loc["sgbm_full", "evaluations"]
-    assert table.loc["seeded_numpy", "evaluations"] < table.loc["sgbm_full", "evaluations"]
+    assert list(table.index) == ["seeded_numpy_oracle", "seeded_opencv_oracle", "seeded_numpy_pair",
+                                 "seeded_opencv_pair", "sgbm_full"]
+    sgbm = table.loc["sgbm_full", "bad2"]
+    for backend in ("numpy", "opencv"):
+        oracle, pair = table.loc[f"seeded_{backend}_oracle"], table.loc[f"seeded_{backend}_pair"]
+        assert oracle["bad2"] <= sgbm, backend
+        assert oracle["density"] >= table.loc["sgbm_full", "density"], backend
+        assert sgbm + 0.005 < pair["bad2"] < sgbm + 0.03, backend
+        # the seeded search costs fewer evaluations than the full range, its prior's match included
+        assert oracle["evaluations"] < pair["evaluations"] < table.loc["sgbm_full", "evaluations"], backend
+    assert list(table["prior"]) == ["oracle", "oracle", "pair", "pair", "none"]
+
+
+def test_pair_prior_reads_no_truth_and_resembles_the_oracle():
+    """The pair prior is made from the images alone and lands on the oracle's value in most cells."""
+    from vsrlib.evaluate.motorcycle import coarse_prior_from_pair, load_motorcycle
+
+    left, right, truth = load_motorcycle()
+    prior, evaluations = coarse_prior_from_pair(left, right, num_disparities=64)
+    oracle = coarse_prior_from_truth(truth)
+    centres = [(e[:-1] + e[1:]) // 2 for e in (np.rint(np.linspace(0, n, 11)).astype(int) for n in left.shape)]
+    cells = np.ix_(*centres)                                    # one pixel per cell of the 10 x 10 grid
+    # measured: 70 % of the cells exactly, 94 % within one bin of 8 px
+    assert np.mean(prior[cells] == oracle[cells]) >= 0.5
+    assert np.mean(np.abs(prior[cells] - oracle[cells]) <= 8.0) >= 0.85
+    assert evaluations == (500 // 4) * (741 // 4) * 16
+    # it comes from the images: a pair of identical images has zero disparity everywhere
+    flat, _ = coarse_prior_from_pair(left, left, num_disparities=64)
+    assert np.nanmax(np.abs(flat)) == 0.0
+    with pytest.raises(ValueError, match="factor must be an integer >= 2"):
+        coarse_prior_from_pair(left, right, num_disparities=64, factor=1)
 
 
 def test_motorcycle_comparison_reduced():
     # Half resolution keeps this under a second; the full-size run is in
     # benchmarks/bench_stereo.py.
     table = compare_on_motorcycle(downsample=2, half_width=8, bin_px=4)
-    assert list(table.columns) == ["method", "labels", "bad2", "density", "evaluations", "seconds",
+    assert list(table.columns) == ["method", "prior", "labels", "bad2", "density", "evaluations", "seconds",
                                    "cpu_seconds"]
-    assert list(table["method"]) == ["seeded_numpy", "seeded_opencv", "sgbm_full"]
+    assert list(table["method"]) == ["seeded_numpy_oracle", "seeded_opencv_oracle", "seeded_numpy_pair",
+                                     "seeded_opencv_pair", "sgbm_full"]
     for row in table.itertuples():
         assert 0.0 <= row.bad2 <= 1.0 and 0.0 <= row.density <= 1.0
         assert row.bad2 >= 1.0 - row.density - 1e-12  # missing pixels count as bad
         assert row.seconds > 0.0
     by_method = table.set_index("method")
-    assert by_method.loc["seeded_numpy", "bad2"] < 0.25 and by_method.loc["sgbm_full", "bad2"] < 0.30
-    assert by_method.loc["seeded_numpy", "density"] > 0.8
+    # measured at half size: numpy oracle 0.168, SGBM 0.179, opencv pair prior 0.230
+    assert by_method.loc["seeded_numpy_oracle", "bad2"] < 0.19 and by_method.loc["sgbm_full", "bad2"] < 0.20
+    assert by_method.loc["seeded_numpy_oracle", "density"] > 0.9
+    assert by_method.loc["seeded_opencv_pair", "bad2"] < 0.26
     assert table.attrs["sgbm_num_disparities"] % 16 == 0
+    assert compare_on_motorcycle(downsample=2, half_width=8, bin_px=4, priors=("pair",),
+                                 backends=("opencv",))["method"].tolist() == ["seeded_opencv_pair", "sgbm_full"]
     with pytest.raises(ValueError, match="backends must be"):
         compare_on_motorcycle(backends=("gpu",))
+    with pytest.raises(ValueError, match="priors must be"):
+        compare_on_motorcycle(priors=("focus",))
 
 
 # --------------------------------------------------------------------------

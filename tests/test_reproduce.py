@@ -80,6 +80,7 @@ notebook = "consumer"
 metric = "doubled"
 comparison = "=="
 threshold = 42
+measured_over = "the consumer's doubling"
 '''
     path = tmp / "reproduce.toml"
     path.write_text(text)
@@ -120,6 +121,20 @@ def test_config_order_follows_inputs_not_file_order(tmp_path):
     ('[notebooks.a]\npath = "a.ipynb"\nparameters = { OUT_DIR = "x" }\n', r"runner sets itself"),
     ('[notebooks.a]\npath = "a.ipynb"\n[[claims]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
      'metric = "m"\ncomparison = "~"\nthreshold = 1\n', r"comparison = '~': expected one of"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[claims]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metric = "err"\ncomparison = "<="\nthreshold = 0.1\nkind = "accuracy"\n',
+     r"an accuracy claim \('err'\) needs coverage_metric and coverage_min"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[claims]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metric = "err"\ncomparison = "<="\nthreshold = 0.1\nkind = "precise"\n', r"kind = 'precise': expected one of"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[claims]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metric = "err"\ncomparison = "<="\nthreshold = 0.1\ncoverage_metric = "kept"\n',
+     r"coverage_metric and coverage_min go together"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[claims]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metric = "err"\ncomparison = "<="\nthreshold = 0.1\nquick = { floor = 1 }\n', r"quick = \{'floor': 1\}"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[facts]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metrics = []\nset_by = "x"\n', r"facts\[0\]: metrics = \[\]: expected a non-empty list"),
+    ('[notebooks.a]\npath = "a.ipynb"\n[[facts]]\nstatement = "s"\nsection = "1"\nnotebook = "a"\n'
+     'metrics = ["m"]\nset_by = "x"\nthreshold = 1\n', r"comparison and threshold go together"),
 ])
 def test_bad_config_is_refused_with_a_precise_message(tmp_path, snippet, message):
     path = tmp_path / "bad.toml"
@@ -137,6 +152,63 @@ def test_evaluate_claim():
     assert rp.evaluate_claim(rp.Claim("s", "1", "nb", "x", "==", True), {"x": True}) == (True, True)
 
 
+def test_an_accuracy_claim_fails_when_it_keeps_too_little():
+    """The error alone would pass; keeping less than the floor fails the claim, whatever the error."""
+    claim = rp.Claim("s", "1", "nb", "err", "<=", 0.01, kind="accuracy", coverage_metric="kept",
+                     coverage_min=0.2, quick={"coverage_min": 0.1})
+    assert rp.evaluate_claim(claim, {"err": 0.005, "kept": 0.25}) == (0.005, True)
+    assert rp.evaluate_claim(claim, {"err": 0.001, "kept": 0.15}) == (0.001, False)     # better error, too little
+    assert rp.evaluate_claim(claim, {"err": 0.02, "kept": 0.9}) == (0.02, False)
+    assert rp.evaluate_claim(claim, {"err": 0.005}) == (0.005, None)                    # coverage not measured
+    # a quick run (fewer fixations) is held to its own floor, and says so
+    assert rp.evaluate_claim(claim, {"err": 0.005, "kept": 0.15, "quick": True}) == (0.005, True)
+    assert rp.claim_criterion(claim, {"quick": True}) == (0.01, 0.1, True)
+    assert rp.claim_criterion(claim, {"quick": False}) == (0.01, 0.2, False)
+
+
+def test_report_separates_facts_from_measured_claims_and_shows_coverage(tmp_path):
+    extra = '''
+[[claims]]
+statement = "The value is accurate."
+section = "2"
+notebook = "producer"
+metric = "value"
+comparison = "<="
+threshold = 30
+kind = "accuracy"
+measured_over = "what was kept"
+coverage_metric = "kept"
+coverage_min = 0.5
+quick = { coverage_min = 0.2 }
+
+[[facts]]
+statement = "The producer was built to say ok."
+section = "0"
+notebook = "producer"
+metrics = ["ok", "value"]
+set_by = "the producer notebook"
+comparison = "=="
+threshold = true
+'''
+    config = rp.load_config(tiny_config(tmp_path, with_missing=False, extra=extra))
+    results = tmp_path / "results"
+    (results / "producer").mkdir(parents=True)
+    (results / "producer" / "metrics.json").write_text(json.dumps({"value": 21, "ok": True, "kept": 0.3}))
+    report = rp.write_report(config, results).read_text()
+    claims, facts = report.split("## Set-up facts (1; not claims)")
+    assert "## Measured claims (2: 0 hold, 1 do not, 1 not decided)" in claims
+    assert ("| 2 | The value is accurate. | accuracy | `value` = 21 | what was kept; `kept` = 0.3 | "
+            "<= 30, coverage >= 0.5 | **no** |") in claims
+    assert "The producer was built to say ok." not in claims
+    assert ("| 0 | The producer was built to say ok. | `ok` = true, `value` = 21 (== true: as described) | "
+            "the producer notebook |") in facts.split("## Notebooks")[0]
+    (results / "producer" / "metrics.json").write_text(json.dumps({"value": 21, "ok": False, "kept": 0.3,
+                                                                   "quick": True}))
+    report = rp.write_report(config, results).read_text()
+    assert "<= 30, coverage >= 0.2 (quick run) | yes |" in report
+    assert "(== true: **not as described**)" in report
+
+
 # ---------------------------------------------------------------- running notebooks
 def test_run_in_dependency_order_writes_results_and_report(tmp_path, capsys):
     config = tiny_config(tmp_path)
@@ -149,7 +221,8 @@ def test_run_in_dependency_order_writes_results_and_report(tmp_path, capsys):
     assert (results / "producer" / "producer.ipynb").is_file()
     assert not list(results.glob(".tmp-*"))
     report = (results / "README.md").read_text()
-    assert "| 0 | The value doubles. | `doubled` = 42 | == 42 | yes |" in report
+    assert "| 0 | The value doubles. | estimate | `doubled` = 42 | the consumer's doubling | == 42 | yes |" in report
+    assert "## Measured claims (1: 1 hold, 0 do not, 0 not decided)" in report
     assert "Not available yet: `not_written_yet.ipynb` does not exist." in report
     # --quick adds quick_parameters, -p overrides them, and the executed copy records them
     assert main(["reproduce", "--config", str(config), "--results", str(results), "--quick",

@@ -14,8 +14,6 @@ References
 from __future__ import annotations
 
 import math
-import tomllib
-from pathlib import Path
 
 import numpy as np
 
@@ -23,11 +21,10 @@ from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, HeadState, command
 from vsrlib.world.render import VirtualHead, centre_window, check_window
 from vsrlib.world.rig import calibration_rig, check_target_distance
-from vsrlib.world.scene import load_scene, scene_from_dict
 
 __all__ = [
     "true_focus_step", "window_depth",
-    "calibration_errors", "focus_search_errors", "exhaustive_peak", "lab_focus_states",
+    "calibration_errors", "held_out_distances", "focus_search_errors", "exhaustive_peak", "lab_focus_states",
     "summarise_depth_errors", "focus_grid_truth", "criterion_curves", "lab_search_errors",
 ]
 
@@ -86,13 +83,43 @@ def calibration_errors(calibration: LensCalibration, world: VirtualHead, distanc
     return out
 
 
+def held_out_distances(fitted_distances_m) -> list[float]:
+    """Distances a calibration was not fitted on: the midpoints of its sorted distances (m).
+
+    Scoring a lens-law fit at its own distances shows only how well it fits them; the
+    midpoints test it where the observer uses it, between the known placements
+    (Section 6.1), without extrapolating past them.
+
+    Parameters
+    ----------
+    fitted_distances_m : sequence of float, m
+        The calibration's distances (at least two different ones).
+
+    Returns
+    -------
+    list of float, m
+        One distance between each pair of neighbouring fitted distances.
+
+    Raises
+    ------
+    ValueError
+        Fewer than two different finite positive distances.
+    """
+    d = np.unique(np.asarray(fitted_distances_m, float).ravel())
+    if d.size < 2 or not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise ValueError(f"fitted_distances_m must hold at least two different positive distances (m), "
+                         f"got {fitted_distances_m!r}")
+    return [float(x) for x in np.round(0.5 * (d[1:] + d[:-1]), 4)]
+
+
 def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: float = 0.105, f_number: float = 2.8,
                         noise_sigma: float = 1.0, criteria=("tenengrad",), seed: int = 0, texture_seed: int = 41,
-                        side: str = "left", **search_options) -> list[dict]:
+                        side: str = "left", focus_motor=None, **search_options) -> list[dict]:
     """Run :func:`vsrlib.observer.cues.focus.search_focus` on the target at each true distance; compare.
 
     The target uses a texture (``texture_seed``) different from the calibration's, so the
-    errors include the effect of a new surface pattern.
+    errors include the effect of a new surface pattern. ``focus_motor`` replaces the
+    rig's hidden motor (e.g. a :class:`vsrlib.world.focus_motor.BowedFocusMotor`).
 
     Returns
     -------
@@ -107,7 +134,7 @@ def focus_search_errors(distances_m, calibration: LensCalibration, *, zoom_m: fl
     for i, d in enumerate(distances_m):
         d = check_target_distance(d)
         world = calibration_rig(d, seed=int(seed) * 100_003 + 7919 * i + 1, noise_sigma=noise_sigma,
-                                texture_seed=texture_seed,
+                                texture_seed=texture_seed, focus_motor=focus_motor,
                                 state=command(HeadState(), zoom=zoom_m, f_number=f_number, focus=FOCUS_STEPS // 2))
         true_step = float(world.truth.focus_motor.step_for_distance(d, zoom_m))
         for crit in criteria:

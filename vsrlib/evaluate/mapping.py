@@ -29,7 +29,7 @@ import numpy as np
 from vsrlib.world.scene import Scene
 from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap, check_field, directions_from_angles
 
-__all__ = ["true_ranges", "map_errors", "coverage", "depth_errors"]
+__all__ = ["true_ranges", "map_errors", "coverage", "mapped_fraction", "depth_errors"]
 
 
 def _truth_function(truth):
@@ -164,6 +164,17 @@ def coverage(surface_map: SurfaceMap, truth, *, field=FIELD_OF_INTEREST_RAD, tol
     bounds = check_field(field)
     if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0 < tolerance < 1:
         raise ValueError(f"tolerance must be a relative tolerance 0 < tolerance < 1, got {tolerance!r}")
+    rows, cols, has_surface = _field_surface(surface_map, truth, bounds)
+    err = map_errors(surface_map, truth, field=bounds)
+    ok = np.abs(err["relative_error"]) <= tolerance
+    grid = np.zeros(surface_map.shape, bool)
+    grid[err["rows"][ok], err["cols"][ok]] = True
+    value = _share_of_field(grid, rows, cols, has_surface)
+    return (value, grid) if return_grid else value
+
+
+def _field_surface(surface_map: SurfaceMap, truth, bounds):
+    """The field's cell rows and cols, and which of their centre directions meet a surface."""
     fn, _ = _truth_function(truth)
     rows, cols = _field_cells(surface_map, bounds)
     az = surface_map.azimuth_min + (cols + 0.5) * surface_map.resolution
@@ -171,19 +182,49 @@ def coverage(surface_map: SurfaceMap, truth, *, field=FIELD_OF_INTEREST_RAD, tol
     t_field, _ = fn(directions_from_angles(az[None, :], el[:, None]).reshape(-1, 3))
     t_field = np.asarray(t_field, float).reshape(len(rows), len(cols))
     has_surface = np.isfinite(t_field) & (t_field > 0)
-    n_surface = int(np.count_nonzero(has_surface))
-    if n_surface == 0:
+    if not has_surface.any():
         raise ValueError("no direction of the field meets a surface of the scene: coverage is undefined")
-    err = map_errors(surface_map, truth, field=bounds)
-    ok = np.abs(err["relative_error"]) <= tolerance
-    grid = np.zeros(surface_map.shape, bool)
-    grid[err["rows"][ok], err["cols"][ok]] = True
+    return rows, cols, has_surface
+
+
+def _share_of_field(grid: np.ndarray, rows: np.ndarray, cols: np.ndarray, has_surface: np.ndarray) -> float:
+    """Share of the field's surface directions whose cell is set in ``grid`` (outside the map: unset)."""
+    r_in = (rows >= 0) & (rows < grid.shape[0])
+    c_in = (cols >= 0) & (cols < grid.shape[1])
     # count only cells of the field whose own centre direction meets a surface
-    r_in = (rows >= 0) & (rows < surface_map.shape[0])
-    c_in = (cols >= 0) & (cols < surface_map.shape[1])
     sub = grid[np.ix_(rows[r_in], cols[c_in])] & has_surface[np.ix_(r_in, c_in)]
-    value = float(np.count_nonzero(sub)) / n_surface
-    return (value, grid) if return_grid else value
+    return float(np.count_nonzero(sub)) / int(np.count_nonzero(has_surface))
+
+
+def mapped_fraction(surface_map: SurfaceMap, truth, *, field=FIELD_OF_INTEREST_RAD) -> float:
+    """Share of the field of interest's directions that hold an estimate, right or wrong.
+
+    The fraction an error over the map's cells in the field was measured over: the
+    companion of every accuracy figure of the map, so that a stricter merge filter
+    cannot make the map look more accurate unseen. The directions counted are those of
+    :func:`coverage` (cell centres of the field whose ray from home meets a surface).
+
+    Parameters
+    ----------
+    surface_map : SurfaceMap
+    truth : Scene, GroundTruth or callable
+        See :func:`true_ranges`.
+    field : (az_min, az_max, el_min, el_max), rad
+        Default the field of interest.
+
+    Returns
+    -------
+    fraction : float, 0..1
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 6.3 (Figure 10).
+    """
+    if not isinstance(surface_map, SurfaceMap):
+        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
+    bounds = check_field(field)
+    rows, cols, has_surface = _field_surface(surface_map, truth, bounds)
+    return _share_of_field(np.asarray(surface_map.mapped, bool), rows, cols, has_surface)
 
 
 def depth_errors(surface_map: SurfaceMap, truth, *, field=None, gross_threshold: float = 0.05) -> dict:

@@ -9,13 +9,21 @@ of :mod:`vsrlib.observer.cues.matching`.
 
 The seeded matcher gets what the focus grid of Abbott & Ahuja (1988),
 Section 5 step 3, would give it: one coarse disparity per cell of a 10 x 10
-grid, rounded to a multiple of ``bin_px``.  Here that prior is taken from the
-truth (:func:`coarse_prior_from_truth`), standing in for focus; the matcher
-itself never sees the truth.  OpenCV's StereoSGBM searches the full
-disparity range as the baseline.
+grid, rounded to a multiple of ``bin_px``.  A real pair has no focus grid, so
+the prior comes from one of two sources, and the comparison names which:
 
-This is the one module outside :mod:`vsrlib.evaluate` that reads truth and
-estimates together; it touches no part of the virtual head.
+* ``"oracle"`` (:func:`coarse_prior_from_truth`): the cell medians of the
+  *true* disparity.  The matcher never sees the truth, but its prior is
+  built from it and it is then scored on the same truth, so this row is an
+  oracle: an upper bound of what a perfect coarse cue could give;
+* ``"pair"`` (:func:`coarse_prior_from_pair`): the cell medians of a
+  full-range StereoSGBM match of the pair reduced ``factor`` times, computed
+  from the two images alone (no truth), so the comparison with full-range
+  SGBM at full resolution is fair; its cost is counted in the row.
+
+OpenCV's StereoSGBM over the full disparity range is the baseline. The
+disparity range (``16 * ceil((max + 1) / 16)`` of the truth) is the dataset's
+stated search range, used by every method alike.
 
 References
 ----------
@@ -41,6 +49,8 @@ from vsrlib.observer.cues.matching import match_seeded
 __all__ = [
     "load_motorcycle",
     "coarse_prior_from_truth",
+    "coarse_prior_from_pair",
+    "PRIORS",
     "bad_pixel_rate",
     "density",
     "sgbm_full_range",
@@ -230,8 +240,99 @@ def sgbm_full_range(left, right, *, num_disparities, block_size=5):
     return disparity
 
 
-def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(10, 10), bin_px=8,
-                          threshold=2.0, downsample=1, repeats=1, sgbm_block_size=5,
+def coarse_prior_from_pair(left, right, *, num_disparities, factor=4, grid=(10, 10), bin_px=8,
+                           block_size=5):
+    """Coarse per-cell prior from the pair itself: a reduced full-range match.
+
+    The pair is reduced ``factor`` times (area averaging), matched by
+    :func:`sgbm_full_range` over the reduced range, and each grid cell gets the
+    median of the matched disparities that fall in it (scaled back by
+    ``factor``), rounded as in :func:`coarse_prior_from_truth`.  No truth is
+    read: this is the non-oracle prior.
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8 ndarray
+        Rectified grey pair.
+    num_disparities : int, px
+        Full-resolution search range (a positive multiple of 16).
+    factor : int
+        Reduction of the pair (>= 2); the reduced match costs about
+        ``1 / factor**3`` of the full-range one.
+    grid : (2,) tuple of int
+        Cells ``(rows, cols)``.
+    bin_px : float, px
+        Rounding of each cell's median.
+    block_size : int, px
+        Block size of the reduced match.
+
+    Returns
+    -------
+    prior : (H, W) float64 ndarray, px
+        NaN in a cell where the reduced match found nothing.
+    evaluations : int
+        Matching-cost evaluations of the reduced match, (pixel, disparity) pairs.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 3 (stereo needs a
+           coarse initial estimate) and Section 5 step 3.
+    """
+    if isinstance(factor, bool) or int(factor) != factor or factor < 2:
+        raise ValueError(f"factor must be an integer >= 2; got {factor!r}")
+    factor = int(factor)
+    height, width = left.shape
+    small = (width // factor, height // factor)
+    reduced = [cv2.resize(image, small, interpolation=cv2.INTER_AREA) for image in (left, right)]
+    reduced_range = 16 * int(np.ceil(num_disparities / factor / 16.0))
+    coarse = sgbm_full_range(*reduced, num_disparities=reduced_range, block_size=block_size)
+    full = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_NEAREST) * factor
+    prior = coarse_prior_from_truth(np.where(np.isfinite(full), full, np.inf), grid=grid, bin_px=bin_px)
+    return prior, int(coarse.size * reduced_range)
+
+
+PRIORS = ("oracle", "pair")
+"""Sources of the seeded matcher's coarse prior in :func:`compare_on_motorcycle`."""
+
+
+def _motorcycle_runs(left, right, truth, *, backends, priors, grid, bin_px, pair_factor, half_width,
+                     num_disparities, sgbm_block_size, options):
+    """name -> callable returning (disparity, labels, evaluations), one per method."""
+    oracle = coarse_prior_from_truth(truth, grid=grid, bin_px=bin_px)
+
+    def seeded(backend, source):
+        if source == "oracle":
+            prior, prior_evaluations = oracle, 0
+        else:  # the prior's own match is part of the method's cost
+            prior, prior_evaluations = coarse_prior_from_pair(left, right, num_disparities=num_disparities,
+                                                              factor=pair_factor, grid=grid, bin_px=bin_px)
+        result = match_seeded(left, right, prior, half_width=half_width, backend=backend, **options)
+        return result.disparity, 2 * half_width + 1, result.evaluations + prior_evaluations
+
+    runs = {f"seeded_{backend}_{source}": (lambda backend=backend, source=source: seeded(backend, source))
+            for source in priors for backend in backends}
+    runs["sgbm_full"] = lambda: (sgbm_full_range(left, right, num_disparities=num_disparities,
+                                                 block_size=sgbm_block_size),
+                                 num_disparities, left.size * num_disparities)
+    return runs
+
+
+def _timed(runs: dict, repeats: int) -> tuple[dict, dict, dict]:
+    """Run each method ``repeats`` times in turn; outputs and median wall and CPU seconds."""
+    wall = {name: [] for name in runs}
+    cpu = {name: [] for name in runs}
+    outputs = {}
+    for _ in range(int(repeats)):
+        for name, run in runs.items():
+            start_wall, start_cpu = time.perf_counter(), time.process_time()
+            outputs[name] = run()
+            wall[name].append(time.perf_counter() - start_wall)
+            cpu[name].append(time.process_time() - start_cpu)
+    return outputs, {k: float(np.median(v)) for k, v in wall.items()}, {k: float(np.median(v)) for k, v in cpu.items()}
+
+
+def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), priors=PRIORS, grid=(10, 10), bin_px=8,
+                          threshold=2.0, downsample=1, repeats=1, sgbm_block_size=5, pair_factor=4,
                           matcher_options=None):
     """Seeded matcher with a coarse prior against full-range StereoSGBM, in one run.
 
@@ -249,13 +350,18 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
         ``2 * 15 + 1 = 31`` labels fit in the 32 disparities of one
         StereoSGBM call of the opencv backend.
     backends : sequence of {"numpy", "opencv"}
-        Backends of :func:`vsrlib.observer.cues.matching.match_seeded` to run, each a row
-        ``"seeded_<backend>"`` ("opencv" is the matcher's default: StereoSGBM
-        per constant-prior rectangle with the lattice evidence test).  The
-        baseline is :func:`sgbm_full_range` with the same block size and
-        P1/P2 convention and OpenCV's usual uniqueness 10 and speckle filter.
+        Backends of :func:`vsrlib.observer.cues.matching.match_seeded` to run
+        ("opencv" is the matcher's default: StereoSGBM per constant-prior
+        rectangle with the lattice evidence test).  The baseline is
+        :func:`sgbm_full_range` with the same block size and P1/P2
+        convention and OpenCV's usual uniqueness 10 and speckle filter.
+    priors : sequence of {"oracle", "pair"}
+        Sources of the coarse prior (:data:`PRIORS`, see the module
+        docstring): ``"oracle"`` from the truth, ``"pair"`` from a reduced
+        match of the pair itself.  Each (prior, backend) is a row
+        ``"seeded_<backend>_<prior>"``.
     grid : (2,) tuple of int
-        Focus grid ``(rows, cols)`` for :func:`coarse_prior_from_truth`.
+        Focus grid ``(rows, cols)`` of the prior.
     bin_px : float, px
         Rounding of the coarse prior.
     threshold : float, px
@@ -267,6 +373,8 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
         Timed runs per method; the median is reported.
     sgbm_block_size : int, px
         Block size of the full-range StereoSGBM baseline.
+    pair_factor : int
+        Reduction of the pair for the ``"pair"`` prior (:func:`coarse_prior_from_pair`).
     matcher_options : dict, optional
         Further keyword options of :func:`vsrlib.observer.cues.matching.match_seeded`
         (default: its defaults, the same as for the lab scene).
@@ -274,14 +382,15 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
     Returns
     -------
     table : pandas.DataFrame
-        One row per method (``"seeded_<backend>"`` for each backend, then
-        ``"sgbm_full"``), columns ``method``, ``labels`` (disparities
-        searched per pixel), ``bad2`` (fraction of known pixels bad at
-        ``threshold``, missing counted as bad), ``density``,
-        ``evaluations`` (matching-cost evaluations, (pixel, disparity)
-        pairs), ``seconds`` (median wall-clock time of the matching call)
-        and ``cpu_seconds`` (median process CPU time).  ``table.attrs``
-        records the parameters and the SGBM disparity count.
+        One row per method (``"seeded_<backend>_<prior>"``, then
+        ``"sgbm_full"``), columns ``method``, ``prior`` ("oracle", "pair" or
+        "none"), ``labels`` (disparities searched per pixel), ``bad2``
+        (fraction of known pixels bad at ``threshold``, missing counted as
+        bad), ``density``, ``evaluations`` (matching-cost evaluations,
+        (pixel, disparity) pairs, the pair prior's own match included),
+        ``seconds`` (median wall-clock time of the method, its prior
+        included) and ``cpu_seconds`` (median process CPU time).
+        ``table.attrs`` records the parameters and the SGBM disparity count.
 
     References
     ----------
@@ -296,42 +405,29 @@ def compare_on_motorcycle(*, half_width=15, backends=("numpy", "opencv"), grid=(
             f"half_width {half_width} px does not cover the rounding of a prior "
             f"binned to {bin_px} px (needs > {bin_px / 2})"
         )
-    backends = tuple(backends)
+    backends, priors = tuple(backends), tuple(priors)
     if not backends or any(b not in BACKENDS for b in backends):
         raise ValueError(f"backends must be a non-empty sequence of {BACKENDS}; got {backends!r}")
+    if not priors or any(p not in PRIORS for p in priors):
+        raise ValueError(f"priors must be a non-empty sequence of {PRIORS}; got {priors!r}")
     left, right, truth = load_motorcycle(downsample=downsample)
-    prior = coarse_prior_from_truth(truth, grid=grid, bin_px=bin_px)
-    options = dict(matcher_options or {})
     max_true = float(np.max(truth[np.isfinite(truth)]))
     num_disparities = 16 * int(np.ceil((max_true + 1.0) / 16.0))
-    runs = {f"seeded_{backend}": (lambda backend=backend: match_seeded(
-        left, right, prior, half_width=half_width, backend=backend, **options)) for backend in backends}
-    runs["sgbm_full"] = lambda: sgbm_full_range(left, right, num_disparities=num_disparities,
-                                                block_size=sgbm_block_size)
-    wall = {name: [] for name in runs}
-    cpu = {name: [] for name in runs}
-    outputs = {}
-    for _ in range(int(repeats)):
-        for name, run in runs.items():
-            start_wall, start_cpu = time.perf_counter(), time.process_time()
-            outputs[name] = run()
-            wall[name].append(time.perf_counter() - start_wall)
-            cpu[name].append(time.process_time() - start_cpu)
-    rows = []
-    for name, out in outputs.items():
-        if name == "sgbm_full":
-            disparity, labels, evaluations = out, num_disparities, left.size * num_disparities
-        else:
-            disparity, labels, evaluations = out.disparity, 2 * half_width + 1, out.evaluations
-        rows.append({"method": name, "labels": labels,
-                     "bad2": bad_pixel_rate(disparity, truth, threshold=threshold),
-                     "density": density(disparity, truth), "evaluations": int(evaluations),
-                     "seconds": float(np.median(wall[name])), "cpu_seconds": float(np.median(cpu[name]))})
-    table = pd.DataFrame(rows, columns=["method", "labels", "bad2", "density", "evaluations", "seconds",
+    runs = _motorcycle_runs(left, right, truth, backends=backends, priors=priors, grid=grid, bin_px=bin_px,
+                            pair_factor=pair_factor, half_width=half_width, num_disparities=num_disparities,
+                            sgbm_block_size=sgbm_block_size, options=dict(matcher_options or {}))
+    outputs, wall, cpu = _timed(runs, repeats)
+    rows = [{"method": name, "prior": name.rsplit("_", 1)[1] if name != "sgbm_full" else "none", "labels": labels,
+             "bad2": bad_pixel_rate(disparity, truth, threshold=threshold),
+             "density": density(disparity, truth), "evaluations": int(evaluations),
+             "seconds": wall[name], "cpu_seconds": cpu[name]}
+            for name, (disparity, labels, evaluations) in outputs.items()]
+    table = pd.DataFrame(rows, columns=["method", "prior", "labels", "bad2", "density", "evaluations", "seconds",
                                         "cpu_seconds"])
     table.attrs.update({
         "image_shape": left.shape, "half_width": half_width, "seeded_labels": 2 * half_width + 1,
-        "backends": backends, "sgbm_num_disparities": num_disparities, "grid": tuple(grid),
+        "backends": backends, "priors": priors, "sgbm_num_disparities": num_disparities, "grid": tuple(grid),
         "bin_px": bin_px, "threshold": threshold, "downsample": downsample, "repeats": repeats,
+        "pair_factor": pair_factor,
     })
     return table

@@ -38,7 +38,7 @@ from vsrlib.common.transforms import invert_transform, rotate_vectors, transform
 
 __all__ = [
     "surface_truth", "object_mask", "patch_errors", "coverage_by_object", "window_holds_truth", "object_table",
-    "fit_circle", "barrel_curvature", "stereo_metrics",
+    "fit_circle", "barrel_curvature", "stereo_metrics", "search_depth_range",
 ]
 
 GROSS_REL_ERROR = 0.05
@@ -378,8 +378,10 @@ def stereo_metrics(local_surface, truth, *, truth_maps: dict | None = None) -> d
 
     Keys ``patch_mean_abs_rel_error``, ``patch_median_abs_rel_error``,
     ``patch_gross_error_fraction``, ``patch_valid_fraction``, ``patch_valid_px``,
-    ``patch_mean_abs_disparity_error_px``, ``frames``, ``error_by_object`` and
-    ``coverage_by_object``.
+    ``patch_mean_abs_disparity_error_px``, ``frames``, ``error_by_object``,
+    ``coverage_by_object`` and ``valid_fraction_by_object`` (share of each object's
+    pixels with an estimate: what its errors were measured over; NaN for an object
+    not in the image).
     """
     tm = truth_maps if truth_maps is not None else surface_truth(local_surface, truth)
     e = patch_errors(local_surface, truth, truth_maps=tm)
@@ -395,4 +397,31 @@ def stereo_metrics(local_surface, truth, *, truth_maps: dict | None = None) -> d
                                 "gross_error_fraction": v["gross_error_fraction"], "valid_px": v["valid_px"]}
                             for k, v in e["per_object"].items()},
         "coverage_by_object": coverage_by_object(local_surface, truth, truth_maps=tm),
+        "valid_fraction_by_object": {k: v["valid_px"] / v["pixels"] if v["pixels"] else math.nan
+                                     for k, v in e["per_object"].items()},
     }
+
+
+def search_depth_range(local_surface) -> tuple[float, float]:
+    """Nearest and farthest depth (m) any of the patch's search windows can reach.
+
+    The window at a pixel is ``round(prior) - h + 1 .. round(prior) + h - 1`` px
+    (:func:`window_holds_truth`); a disparity d is the depth ``f B / d`` of the
+    parallel pair. A surface outside this range cannot be recovered whatever the
+    matcher does: with a frontal seed at 2.9 m and h = 6 px this is what makes the
+    barrel and the wall fail in Figure 11, by construction.
+
+    Returns
+    -------
+    (near_m, far_m) : tuple of float, m
+        NaN, NaN when no pixel was searched.
+    """
+    ls = _check_surface(local_surface)
+    prior = np.asarray(ls.prior, float)
+    seeded = prior[np.isfinite(prior)]
+    if seeded.size == 0:
+        return math.nan, math.nan
+    fB = focal_length_px(ls.state.zoom) * BASELINE_M
+    largest = float(np.rint(seeded).max()) + ls.half_width - 1
+    smallest = float(np.rint(seeded).min()) - ls.half_width + 1
+    return fB / largest, (fB / smallest if smallest > 0 else math.inf)

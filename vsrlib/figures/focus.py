@@ -18,8 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_criterion_curves", "plot_search_trace", "plot_calibration", "plot_depth_errors",
-           "plot_frames_per_estimate"]
+__all__ = ["plot_criterion_curves", "plot_search_trace", "plot_calibration", "plot_calibration_out_of_sample",
+           "plot_depth_errors", "plot_frames_per_estimate"]
 
 _CRITERION_STYLE = {
     "tenengrad": dict(color="k", lw=2.0), "fft_high_frequency": dict(color="tab:purple"),
@@ -160,6 +160,48 @@ def plot_calibration(calibration, errors: dict | None = None):
         cx.legend(fontsize=8)
         cx.grid(alpha=0.3)
     fig.suptitle("Focus calibration: least-squares lens-law fit (Section 6.1)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_calibration_out_of_sample(series: dict, *, fitted_distances_m=(),
+                                   title: str = "The fitted lens law at the distances it was fitted on and between them"):
+    """Relative depth error of fitted lens laws against the hidden motor, in and out of sample.
+
+    Parameters
+    ----------
+    series : dict of str -> (distances_m, rel_depth_error)
+        Per label (e.g. "this lens, held out", "bowed lens, fitted distances"), the
+        distances (m) and signed relative depth errors (fractions) of the model at the
+        true best step (:func:`vsrlib.evaluate.focus.calibration_errors`). Labels
+        containing "held out" are drawn with open markers.
+    fitted_distances_m : sequence of float
+        The calibration distances, marked as vertical lines.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes: error (%) against distance (m).
+    """
+    if not isinstance(series, dict) or not series:
+        raise ValueError("series must be a non-empty dict of label -> (distances_m, rel_depth_error)")
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for d in fitted_distances_m:
+        ax.axvline(float(d), color="0.85", lw=1, zorder=0)
+    for k, (label, (distances, errors)) in enumerate(series.items()):
+        d = np.asarray(distances, float)
+        e = 100 * np.asarray(errors, float)
+        order = np.argsort(d)
+        held_out = "held out" in label
+        ax.plot(d[order], e[order], "o" + ("--" if held_out else "-"), color=f"C{k // 2}",
+                mfc="none" if held_out else f"C{k // 2}", label=label)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xlabel("target distance (m); grey lines: the calibration distances")
+    ax.set_ylabel("model depth error at the true best step (%)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     return fig
 

@@ -299,33 +299,39 @@ def plot_fixation_top_view(reconstruction, *, max_points: int = 30000, scene_dra
 
 
 # ------------------------------------------------------------------ coverage, error
-def plot_coverage(tables: dict, *, error_limit: float = 0.0015, error_target: float = 0.001,
-                  coverage_target: float | None = 0.85, gross_limit: float = 0.001):
+def plot_coverage(tables: dict, *, error_limit: float | None = None, coverage_target: float | None = None,
+                  gross_limit: float | None = None):
     """Coverage and depth error against the number of fixations, one line per mode.
 
     Parameters
     ----------
     tables : dict of str -> pandas.DataFrame
         Per mode, a table with columns ``fixation``, ``coverage`` (fraction of the
-        field of interest), ``mean_abs_rel_error`` and ``gross_error_fraction``.
-    error_limit, error_target, gross_limit, coverage_target : float
-        Drawn as reference lines (fractions).
+        field of interest within 1 %), ``mean_abs_rel_error`` and
+        ``gross_error_fraction``; a ``mapped_fraction`` column (share of the field with
+        any estimate, what the errors are measured over) is drawn dashed beside the
+        coverage.
+    error_limit, coverage_target, gross_limit : float, optional
+        Reference lines (fractions), drawn only when given: the claims' thresholds
+        live in ``notebooks/reproduce.toml``, not here.
     """
     if not isinstance(tables, dict) or not tables:
         raise ValueError("tables must be a non-empty dict of mode -> DataFrame")
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    for name, t in tables.items():
+    for k, (name, t) in enumerate(tables.items()):
         for ax, col in zip(axes, ("coverage", "mean_abs_rel_error", "gross_error_fraction")):
-            ax.plot(t["fixation"], 100 * t[col], "o-", label=name)
-    axes[0].set_ylabel("coverage of the field of interest (%)")
+            ax.plot(t["fixation"], 100 * t[col], "o-", color=f"C{k}", label=name)
+        if "mapped_fraction" in t:
+            axes[0].plot(t["fixation"], 100 * t["mapped_fraction"], "s--", color=f"C{k}", ms=4,
+                         label=f"{name}: mapped (any estimate)")
+    axes[0].set_ylabel("share of the field of interest (%)")
     axes[0].set_ylim(0, 100)
-    if coverage_target is not None:
-        axes[0].axhline(100 * coverage_target, color="k", ls=":", lw=1, label=f"target {coverage_target:.0%}")
     axes[1].set_ylabel("mean |relative depth error| over the map (%)")
-    axes[1].axhline(100 * error_limit, color="r", ls="--", lw=1, label=f"limit {100 * error_limit:.2f} %")
-    axes[1].axhline(100 * error_target, color="k", ls=":", lw=1, label=f"target {100 * error_target:.2f} %")
     axes[2].set_ylabel("gross errors (> 5 %) (% of the map)")
-    axes[2].axhline(100 * gross_limit, color="r", ls="--", lw=1, label=f"limit {100 * gross_limit:.2f} %")
+    for ax, value, what in ((axes[0], coverage_target, "target"), (axes[1], error_limit, "limit"),
+                            (axes[2], gross_limit, "limit")):
+        if value is not None:
+            ax.axhline(100 * value, color="k", ls=":", lw=1, label=f"{what} {100 * value:.2f} %")
     for ax in axes:
         ax.set_xlabel("fixations")
         ax.grid(alpha=0.3)

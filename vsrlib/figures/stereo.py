@@ -324,8 +324,10 @@ def plot_surfaces_side_by_side(surfaces: dict, *, title: str = "Figure 11"):
     return fig
 
 
-def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 1% of truth)", title: str = ""):
-    """Grouped bars: ``coverage[mode][object] -> fraction``."""
+def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 1% of truth)", title: str = "",
+                       reference: float | None = None):
+    """Grouped bars: ``coverage[mode][object] -> fraction``; ``reference`` (a fraction) is drawn
+    as a dotted line when given (the claims' thresholds live in ``notebooks/reproduce.toml``)."""
     modes = list(coverage)
     objects = list(next(iter(coverage.values())))
     x = np.arange(len(objects))
@@ -336,7 +338,8 @@ def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 
         bars = ax.bar(x + (k - (len(modes) - 1) / 2) * width, np.nan_to_num(vals), width, label=mode)
         for b, v in zip(bars, vals):
             ax.text(b.get_x() + b.get_width() / 2, b.get_height() + 0.01, f"{v:.2f}", ha="center", fontsize=7)
-    ax.axhline(0.10, color="0.4", lw=0.8, ls=":", label="10%")
+    if reference is not None:
+        ax.axhline(reference, color="0.4", lw=0.8, ls=":", label=f"{reference:.0%}")
     ax.set_xticks(x, objects)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel(ylabel)
@@ -348,20 +351,25 @@ def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 
 
 def plot_motorcycle_table(table):
     """Bad-2.0 and density of each method on Motorcycle (a table of
-    :func:`vsrlib.evaluate.motorcycle.compare_on_motorcycle`)."""
+    :func:`vsrlib.evaluate.motorcycle.compare_on_motorcycle`), coloured by the
+    source of the seeded matcher's prior (oracle, the pair itself, none)."""
     panels = [("bad2", "bad-2.0 (missing counts as bad)"), ("density", "density")]
     if "seconds" in table:
         panels.append(("seconds", "median wall time (s, not in metrics)"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6))
-    colours = ["tab:blue", "tab:green", "tab:gray", "tab:orange"]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.8 * len(panels), 4.0))
+    by_prior = {"oracle": "tab:gray", "pair": "tab:blue", "none": "tab:orange"}
+    colours = [by_prior.get(p, "tab:green") for p in table.get("prior", ["none"] * len(table))]
     for ax, (column, label) in zip(axes, panels):
-        ax.bar(table["method"], table[column], color=[colours[k % len(colours)] for k in range(len(table))])
+        ax.bar(table["method"], table[column], color=colours)
         top = 1.05 if column != "seconds" else 1.15 * float(table[column].max())
         for k, v in enumerate(table[column]):
             ax.text(k, v + 0.01 * top, f"{v:.3f}", ha="center", fontsize=8)
         ax.set_ylabel(label)
         ax.set_ylim(0, top)
-        ax.tick_params(axis="x", labelsize=8)
+        ax.tick_params(axis="x", labelsize=8, labelrotation=30)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in by_prior.values()]
+    axes[0].legend(handles, ["prior from truth (oracle)", "prior from the pair", "no prior (full range)"],
+                   fontsize=7, loc="upper left")
     fig.suptitle(f"Middlebury 2014 Motorcycle {table.attrs.get('image_shape')}: seeded (10 x 10 prior, "
                  f"+-{table.attrs.get('half_width')} px) against full-range SGBM", fontsize=10)
     fig.tight_layout()

@@ -15,10 +15,9 @@ Everything is written into a temporary folder beside ``DIR`` and moved into plac
 the end, so an interrupted run leaves ``DIR`` as it was. Bad options give a clear
 message and exit status 2 before anything is written.
 
-This module is a driver, like a notebook: it builds the world and evaluates the
-observer's result against ground truth (:mod:`vsrlib.evaluate`). The functions
-:func:`evaluate_reconstruction` and :func:`reconstruction_metrics` are shared with
-notebook 05, so the two write the same ``metrics.json`` names.
+This module is a driver, like a notebook: it builds the world, runs the observer and
+hands both to the evaluation (:mod:`vsrlib.evaluate.reconstruction`, shared with
+notebook 05, so the two write the same ``metrics.json`` names); it reads no truth itself.
 
 References
 ----------
@@ -36,11 +35,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
+from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
 
-__all__ = ["DEFAULT_CALIBRATION", "FIGURE_NAMES", "evaluate_reconstruction", "reconstruction_metrics",
-           "save_reconstruction_figures", "write_reconstruction", "add_subparser", "build_parser", "main"]
+__all__ = ["DEFAULT_CALIBRATION", "FIGURE_NAMES", "save_reconstruction_figures", "write_reconstruction",
+           "add_subparser", "build_parser", "main"]
 
 DEFAULT_CALIBRATION = Path("results/02_focus_search/focus_calibration.json")
 """The focus calibration notebook 02 writes (used when it exists and none is given)."""
@@ -50,156 +48,12 @@ FIGURE_NAMES = ("figure3_occlusion_prediction", "figure9_map_after_2", "figure10
 """Figures written by :func:`save_reconstruction_figures` (``.png``; Figure 9 needs two fixations)."""
 
 
-# ---------------------------------------------------------------------- evaluation
-def _field_objects(surface_map, scene, field):
-    """Object id (-1: none) of the true surface along each field cell's centre direction."""
-    from vsrlib.evaluate import true_ranges
-    from vsrlib.observer.map.surface_map import check_field, directions_from_angles
-
-    az0, az1, el0, el1 = check_field(field)
-    cols = np.flatnonzero((surface_map.azimuths >= az0) & (surface_map.azimuths <= az1))
-    rows = np.flatnonzero((surface_map.elevations >= el0) & (surface_map.elevations <= el1))
-    d = directions_from_angles(surface_map.azimuths[cols][None, :], surface_map.elevations[rows][:, None])
-    ranges, ids = true_ranges(scene, d.reshape(-1, 3))
-    ids = np.where(np.isfinite(ranges), ids, -1).reshape(len(rows), len(cols))
-    return rows, cols, ids
-
-
-def evaluate_reconstruction(world, reconstruction, *, field=None) -> pd.DataFrame:
-    """Coverage and depth errors of the map after every fixation, against ground truth.
-
-    Parameters
-    ----------
-    world : VirtualHead
-        The world the reconstruction ran in (its truth is read here only).
-    reconstruction : Reconstruction
-    field : (az_min, az_max, el_min, el_max), rad, optional
-        Field of interest for coverage (default: the run's).
-
-    Returns
-    -------
-    pandas.DataFrame
-        One row per fixation: ``fixation``, ``success``, ``object`` (the true surface
-        at the left image centre when fixated, '' for a failed fixation; both sides'
-        names joined by '/' if they differ), ``angle_from_first_deg`` (of the
-        fixation point from P0, about home), ``coverage`` (share of the field's
-        directions with an estimate within 1 % of the true range),
-        ``mean_abs_rel_error``, ``median_abs_rel_error``, ``gross_error_fraction``
-        (over 5 %, over the whole map) and ``map_cells``.
-    """
-    from vsrlib import evaluate
-    from vsrlib.observer.select.targets import angle_between
-
-    field = tuple(field if field is not None else reconstruction.parameters["field_rad"])
-    truth = world.truth
-    P0 = reconstruction.first_fixation_home
-    rows = []
-    for k, (m, record) in enumerate(zip(reconstruction.maps, reconstruction.records), start=1):
-        obj = ""
-        if record is not None and record.success and record.fixated_state is not None:
-            r = evaluate.fixation_range_errors(world, record)
-            names = [r["object_left"], r["object_right"]]
-            obj = names[0] if names[0] == names[1] else "/".join(names)
-        F = reconstruction.fixation_points()[k - 1]
-        angle = (math.degrees(float(angle_between(F, P0))) if P0 is not None and np.all(np.isfinite(F))
-                 else math.nan)
-        e = evaluate.depth_errors(m, truth) if m.n_mapped else {}
-        rows.append({"fixation": k, "success": bool(record is not None and record.success), "object": obj,
-                     "angle_from_first_deg": angle,
-                     "coverage": evaluate.coverage(m, truth, field=field) if m.n_mapped else 0.0,
-                     "mean_abs_rel_error": e.get("mean_abs_rel_error", math.nan),
-                     "median_abs_rel_error": e.get("median_abs_rel_error", math.nan),
-                     "gross_error_fraction": e.get("gross_error_fraction", math.nan), "map_cells": m.n_mapped})
-    return pd.DataFrame(rows, columns=["fixation", "success", "object", "angle_from_first_deg", "coverage",
-                                       "mean_abs_rel_error", "median_abs_rel_error", "gross_error_fraction",
-                                       "map_cells"])
-
-
-def reconstruction_metrics(world, reconstruction, *, table: pd.DataFrame | None = None, field=None) -> dict:
-    """The figures of merit of a reconstruction for ``metrics.json`` (fractions, no timings).
-
-    Keys: ``fixations`` (log rows), ``successful_fixations``, ``mode``,
-    ``mean_abs_rel_error``, ``median_abs_rel_error``, ``gross_error_fraction`` and
-    ``map_cells`` of the final map; ``coverage`` and, per fixation,
-    ``coverage_by_fixation``, ``mean_abs_rel_error_by_fixation``,
-    ``gross_error_fraction_by_fixation``; ``per_object`` errors (``n``,
-    ``mean_abs_rel_error``, ``median_abs_rel_error``, ``gross_error_fraction``) and
-    ``coverage_by_object`` (share of the field's directions on each object that are
-    covered); ``fixation_order`` (the object each fixation landed on, from truth),
-    ``first_fixation_object``, ``fixation_angles_from_first_deg``;
-    ``occlusion_predicted_from_map``, ``occlusions_by_map``, ``occlusions_by_focus``,
-    ``first_map_occlusion_fixation``, ``map_occlusions_confirmed`` (share of the
-    occlusions found from the map that ray casting confirms: the sample point is
-    really hidden from the blocked camera); ``frames``; ``stop_reason``; and
-    ``full_grid_coverage_by_fixation`` when the run's mode is 'full_grid'.
-    """
-    from vsrlib import evaluate
-    from vsrlib.observer.fixate.fixation import optic_point
-
-    field = tuple(field if field is not None else reconstruction.parameters["field_rad"])
-    if table is None:
-        table = evaluate_reconstruction(world, reconstruction, field=field)
-    final = reconstruction.map
-    errors = evaluate.depth_errors(final, world.truth) if final is not None and final.n_mapped else {}
-    coverage_by_object = {}
-    if final is not None and final.n_mapped:
-        _, grid = evaluate.coverage(final, world.truth, field=field, return_grid=True)
-        rows, cols, ids = _field_objects(final, world.truth.scene, field)
-        covered = grid[np.ix_(rows, cols)]
-        for i, name in enumerate(world.truth.scene.object_names):
-            on = ids == i
-            coverage_by_object[name] = float(covered[on].mean()) if on.any() else math.nan
-    confirmed = []
-    for checks in reconstruction.map_checks:
-        for c in checks:
-            if c.blocked and c.occluded_point_home is not None:
-                origin = optic_point(c.state, c.blocked_side)
-                confirmed.append(evaluate.line_of_sight_blocked(world, origin, c.occluded_point_home))
-    log = reconstruction.log
-    by_map = log.index[log["occlusions_map"] > 0]
-    mode = reconstruction.parameters["mode"]
-    metrics = {
-        "fixations": int(len(log)),
-        "successful_fixations": int(log["success"].sum()),
-        "mode": mode,
-        "mean_abs_rel_error": errors.get("mean_abs_rel_error", math.nan),
-        "median_abs_rel_error": errors.get("median_abs_rel_error", math.nan),
-        "gross_error_fraction": errors.get("gross_error_fraction", math.nan),
-        "map_cells": int(final.n_mapped) if final is not None else 0,
-        "coverage": float(table["coverage"].iloc[-1]) if len(table) else 0.0,
-        "coverage_by_fixation": table["coverage"].tolist(),
-        "mean_abs_rel_error_by_fixation": table["mean_abs_rel_error"].tolist(),
-        "gross_error_fraction_by_fixation": table["gross_error_fraction"].tolist(),
-        "per_object": errors.get("per_object", {}),
-        "coverage_by_object": coverage_by_object,
-        "fixation_order": table["object"].tolist(),
-        "first_fixation_object": table["object"].iloc[0] if len(table) else "",
-        "fixation_angles_from_first_deg": table["angle_from_first_deg"].tolist(),
-        "occlusion_predicted_from_map": reconstruction.occlusion_predicted_from_map,
-        "occlusions_by_map": int(log["occlusions_map"].sum()),
-        "occlusions_by_focus": int(log["occlusions_focus"].sum()),
-        "first_map_occlusion_fixation": int(log.loc[by_map[0], "fixation"]) if len(by_map) else None,
-        "map_occlusions_confirmed": float(np.mean(confirmed)) if confirmed else math.nan,
-        "frames": int(log["frames"].sum()),
-        "stop_reason": reconstruction.stop_reason,
-        "step_deg": math.degrees(reconstruction.parameters["step_rad"]),
-        "k1_per_m": reconstruction.parameters["k1_per_m"],
-        "k2_per_rad": reconstruction.parameters["k2_per_rad"],
-        "k3_per_rad": reconstruction.parameters["k3_per_rad"],
-        "k4": reconstruction.parameters.get("k4", 0.0),
-        "unproductive_fixations": int(log["unproductive"].sum()) if "unproductive" in log else 0,
-    }
-    if mode == "full_grid":
-        metrics["full_grid_coverage_by_fixation"] = list(metrics["coverage_by_fixation"])
-    return metrics
-
-
 # ------------------------------------------------------------------------- figures
 def save_reconstruction_figures(reconstruction, out_dir, *, tables: dict | None = None, scene=None,
                                 prefix: str = "", pyvista: bool = True) -> list:
     """Write the figures of :data:`FIGURE_NAMES` (with ``prefix``) into ``out_dir``.
 
-    ``tables`` maps a label to the :func:`evaluate_reconstruction` table of a run (for
+    ``tables`` maps a label to the :func:`vsrlib.evaluate.reconstruction.evaluate_reconstruction` table of a run (for
     the coverage plot); ``scene``, if given, draws the objects' outlines in the top
     view. With ``pyvista`` False the 3-D view is drawn with matplotlib only.
 
@@ -254,7 +108,7 @@ def write_reconstruction(world, reconstruction, out_dir, *, extra_metrics: dict 
     """Write a reconstruction's products into ``out_dir`` (existing files are replaced).
 
     Map (npz, PLY, per-fixation npz), logs (CSV), ``evaluation_by_fixation.csv``,
-    ``metrics.json`` (:func:`reconstruction_metrics` plus ``extra_metrics``) and the
+    ``metrics.json`` (:func:`vsrlib.evaluate.reconstruction.reconstruction_metrics` plus ``extra_metrics``) and the
     figures. Returns the metrics.
     """
     from vsrlib.common.files import atomic_write_bytes, write_metrics

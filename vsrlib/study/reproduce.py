@@ -1,8 +1,8 @@
 """Run the study's notebooks headless, in dependency order, and write the report.
 
 ``python -m vsrlib reproduce`` (what ``make reproduce`` calls) reads the reproduction
-config ``notebooks/reproduce.toml``: one ``[notebooks.<name>]`` table per notebook
-and a list of ``[[claims]]``::
+config ``notebooks/reproduce.toml``: one ``[notebooks.<name>]`` table per notebook,
+a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
 
     [notebooks.03_fixation]
     path = "notebooks/03_fixation.ipynb"        # relative to the repository root
@@ -11,14 +11,31 @@ and a list of ``[[claims]]``::
     inputs = { FOCUS_CALIBRATION = "02_focus_search/focus_calibration.json" }
     outputs = ["metrics.json", "fixation_log.json"]
 
-    [[claims]]
-    statement = "the centre of the left image is not visible in the right image"
+    [[claims]]                                  # measured against ground truth
+    statement = "the seeded patch's depth error is at most 0.3 %"
+    section = "6.3, Figure 8"
+    notebook = "04_focus_grid_stereo"
+    metric = "patch_mean_abs_rel_error"         # a key (dotted for nesting) of metrics.json
+    comparison = "<="                           # one of == != <= < >= >
+    threshold = 0.003
+    kind = "accuracy"                           # accuracy | estimate | coverage | comparison
+    measured_over = "the patch's valid pixels"
+    coverage_metric = "patch_valid_fraction"    # accuracy: the fraction measured over ...
+    coverage_min = 0.08                         # ... and its floor (part of the criterion)
+    quick = { coverage_min = 0.05 }             # optional: the criterion of a quick run
+    figure = "figure8_disparity.png"
+
+    [[facts]]                                   # how the set-up was built: not claims
+    statement = "the barrel hides the left image centre from the right camera"
     section = "6.3, Figure 5"
     notebook = "01_imaging_system"
-    metric = "left_centre_hidden_from_right"    # a key (dotted for nesting) of metrics.json
-    comparison = "=="                           # one of == != <= < >= >
+    metrics = ["left_centre_hidden_from_right"]
+    set_by = "the layout of scenes/lab.toml"
+    comparison = "=="                           # optional check that it is still so
     threshold = true
-    figure = "fig5_initial_pair.png"
+
+The thresholds of the claims live only here: notebooks record measured values, never
+booleans against a typed limit.
 
 ``inputs`` maps a notebook parameter to a file (``<notebook>/<file>`` inside the
 results folder) made by an earlier notebook; it sets the run order, and the
@@ -34,8 +51,8 @@ renamed in, old deleted), so a failing notebook leaves the previous results of t
 notebook untouched. A failure stops the run with a message naming the notebook, the
 cell and the error, and a non-zero exit status.
 
-Finally ``results/README.md`` is generated from every notebook's ``metrics.json``
-and the claims: nothing in it is typed by hand except the paper's statements.
+Finally ``results/README.md`` is generated from every notebook's ``metrics.json``,
+the claims and the facts: nothing in it is typed by hand except the paper's statements.
 
 This module also provides :func:`check_parameters`, the type check that every
 notebook's first code cell calls.
@@ -69,9 +86,9 @@ COMPARISONS = {
 }
 
 __all__ = [
-    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Config",
+    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "Config", "CLAIM_KINDS",
     "check_parameters", "parse_value", "load_config", "run_order", "reproduce",
-    "write_report", "evaluate_claim", "add_subparser",
+    "write_report", "evaluate_claim", "claim_criterion", "add_subparser",
 ]
 
 
@@ -153,9 +170,28 @@ class NotebookSpec:
         return {ref.split("/", 1)[0] for ref in self.inputs.values()}
 
 
+CLAIM_KINDS = ("accuracy", "estimate", "coverage", "comparison")
+"""What a measured claim states (``kind`` in the config):
+
+* ``accuracy``: an error averaged over what the observer kept (a patch's valid pixels,
+  the map's cells, the searches that found a peak); it must name the fraction kept
+  (``coverage_metric``) and set a floor on it (``coverage_min``), so that a stricter
+  filter cannot buy accuracy unseen;
+* ``estimate``: the error of one estimate or of a fitted model at test points nobody
+  selected (a fixation, a calibration at held-out distances);
+* ``coverage``: a share recovered, itself the figure;
+* ``comparison``: an outcome compared with the truth or with another method.
+"""
+
+
 @dataclass
 class Claim:
-    """One claim of the paper, checked against a measured metric."""
+    """One measured claim of the paper, checked against a metric of a notebook.
+
+    ``quick`` holds the criterion of a quick run (``threshold`` and/or ``coverage_min``)
+    where the quick mode measures less (fewer fixations): the report uses it when the
+    notebook's ``metrics.json`` says ``"quick": true``.
+    """
 
     statement: str
     section: str
@@ -164,6 +200,29 @@ class Claim:
     comparison: str
     threshold: object
     figure: str = ""
+    kind: str = "estimate"
+    measured_over: str = ""
+    coverage_metric: str = ""
+    coverage_min: object = None
+    quick: dict = field(default_factory=dict)
+
+
+@dataclass
+class Fact:
+    """A set-up fact: how the scene or the head was built, shown with its value, not a claim.
+
+    ``set_by`` says what makes it so (a scene file, the head model, a search's cap); an
+    optional ``comparison`` and ``threshold`` check that the set-up is still as described.
+    """
+
+    statement: str
+    section: str
+    notebook: str
+    metrics: list
+    set_by: str
+    figure: str = ""
+    comparison: str = ""
+    threshold: object = None
 
 
 @dataclass
@@ -171,10 +230,20 @@ class Config:
     source: Path
     notebooks: dict          # name -> NotebookSpec, in file order
     claims: list
+    facts: list = field(default_factory=list)
 
 
 def _fail(source, where, msg):
     raise ReproduceError(f"{source}: {where}: {msg}")
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ReproduceError(f"{path}: cannot read the reproduction config: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ReproduceError(f"{path}: not valid TOML: {e}") from None
 
 
 def load_config(path) -> Config:
@@ -186,75 +255,119 @@ def load_config(path) -> Config:
         Naming the file, the table and key, and what is allowed.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ReproduceError(f"{path}: cannot read the reproduction config: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ReproduceError(f"{path}: not valid TOML: {e}") from None
-    unknown = set(data) - {"notebooks", "claims"}
+    data = _read_toml(path)
+    unknown = set(data) - {"notebooks", "claims", "facts"}
     if unknown:
-        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims)")
+        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts)")
     tables = data.get("notebooks")
     if not isinstance(tables, dict) or not tables:
         _fail(path, "top level", "needs at least one [notebooks.<name>] table")
-    allowed = {"path", "parameters", "quick_parameters", "inputs", "outputs", "description"}
-    notebooks = {}
-    for name, t in tables.items():
-        where = f"[notebooks.{name}]"
-        if not isinstance(t, dict):
-            _fail(path, where, "must be a table")
-        if set(t) - allowed:
-            _fail(path, where, f"unknown key(s) {sorted(set(t) - allowed)} (allowed: {', '.join(sorted(allowed))})")
-        if not isinstance(t.get("path"), str) or not t["path"]:
-            _fail(path, where, f"key 'path' = {t.get('path')!r}: expected the notebook's .ipynb path (a string)")
-        for key in ("parameters", "quick_parameters", "inputs"):
-            if not isinstance(t.get(key, {}), dict):
-                _fail(path, where, f"key '{key}' = {t[key]!r}: expected a table {{NAME = value}}")
-        for pname, ref in t.get("inputs", {}).items():
-            if not isinstance(ref, str) or ref.count("/") < 1 or ref.startswith("/"):
-                _fail(path, where, f"inputs.{pname} = {ref!r}: expected '<notebook>/<file>' inside the results folder")
-            if ref.split("/", 1)[0] not in tables:
-                _fail(path, where, f"inputs.{pname} = {ref!r}: no notebook named {ref.split('/', 1)[0]!r} "
-                                   f"(notebooks: {', '.join(tables)})")
-        outputs = t.get("outputs", [])
-        if not isinstance(outputs, list) or not all(isinstance(o, str) and o for o in outputs):
-            _fail(path, where, f"key 'outputs' = {outputs!r}: expected a list of file names")
-        for key in ("parameters", "quick_parameters"):
-            clash = set(t.get(key, {})) & (set(RUNNER_PARAMETERS) | set(t.get("inputs", {})))
-            if clash:
-                _fail(path, where, f"{key} sets {sorted(clash)}, which the runner sets itself")
-        nb_path = Path(t["path"])
-        notebooks[name] = NotebookSpec(
-            name=name, path=nb_path if nb_path.is_absolute() else REPO_ROOT / nb_path,
-            parameters=dict(t.get("parameters", {})), quick_parameters=dict(t.get("quick_parameters", {})),
-            inputs=dict(t.get("inputs", {})), outputs=list(outputs), description=str(t.get("description", "")))
+    notebooks = {name: _notebook_spec(path, name, t, tables) for name, t in tables.items()}
     for spec in notebooks.values():
         for ref in spec.inputs.values():
             producer, file = ref.split("/", 1)
             if file not in notebooks[producer].outputs:
                 _fail(path, f"[notebooks.{spec.name}]", f"input {ref!r} is not among the outputs of "
                       f"{producer} ({notebooks[producer].outputs})")
-    claims = []
-    raw = data.get("claims", [])
-    if not isinstance(raw, list):
-        _fail(path, "claims", "expected an array of tables [[claims]]")
-    keys = {"statement", "section", "notebook", "metric", "comparison", "threshold", "figure"}
-    for k, c in enumerate(raw):
-        where = f"claims[{k}]"
-        if not isinstance(c, dict):
-            _fail(path, where, "must be a table")
-        missing = keys - {"figure"} - set(c)
-        if missing or set(c) - keys:
-            _fail(path, where, f"needs keys {sorted(keys - {'figure'})} (and optional 'figure'); "
-                               f"missing {sorted(missing)}, unknown {sorted(set(c) - keys)}")
-        if c["notebook"] not in notebooks:
-            _fail(path, where, f"notebook = {c['notebook']!r}: no such notebook (notebooks: {', '.join(notebooks)})")
-        if c["comparison"] not in COMPARISONS:
-            _fail(path, where, f"comparison = {c['comparison']!r}: expected one of {' '.join(COMPARISONS)}")
-        claims.append(Claim(**{key: c.get(key, "") for key in keys}))
+    claims = [_claim(path, f"claims[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "claims"))]
+    facts = [_fact(path, f"facts[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "facts"))]
     _order(notebooks, list(notebooks), source=path)   # rejects cycles early
-    return Config(source=path, notebooks=notebooks, claims=claims)
+    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts)
+
+
+_NOTEBOOK_KEYS = {"path", "parameters", "quick_parameters", "inputs", "outputs", "description"}
+
+
+def _notebook_spec(path: Path, name: str, t, tables: dict) -> NotebookSpec:
+    """One ``[notebooks.<name>]`` table, checked."""
+    where = f"[notebooks.{name}]"
+    if not isinstance(t, dict):
+        _fail(path, where, "must be a table")
+    if set(t) - _NOTEBOOK_KEYS:
+        _fail(path, where, f"unknown key(s) {sorted(set(t) - _NOTEBOOK_KEYS)} "
+                           f"(allowed: {', '.join(sorted(_NOTEBOOK_KEYS))})")
+    if not isinstance(t.get("path"), str) or not t["path"]:
+        _fail(path, where, f"key 'path' = {t.get('path')!r}: expected the notebook's .ipynb path (a string)")
+    for key in ("parameters", "quick_parameters", "inputs"):
+        if not isinstance(t.get(key, {}), dict):
+            _fail(path, where, f"key '{key}' = {t[key]!r}: expected a table {{NAME = value}}")
+    for pname, ref in t.get("inputs", {}).items():
+        if not isinstance(ref, str) or ref.count("/") < 1 or ref.startswith("/"):
+            _fail(path, where, f"inputs.{pname} = {ref!r}: expected '<notebook>/<file>' inside the results folder")
+        if ref.split("/", 1)[0] not in tables:
+            _fail(path, where, f"inputs.{pname} = {ref!r}: no notebook named {ref.split('/', 1)[0]!r} "
+                               f"(notebooks: {', '.join(tables)})")
+    outputs = t.get("outputs", [])
+    if not isinstance(outputs, list) or not all(isinstance(o, str) and o for o in outputs):
+        _fail(path, where, f"key 'outputs' = {outputs!r}: expected a list of file names")
+    for key in ("parameters", "quick_parameters"):
+        clash = set(t.get(key, {})) & (set(RUNNER_PARAMETERS) | set(t.get("inputs", {})))
+        if clash:
+            _fail(path, where, f"{key} sets {sorted(clash)}, which the runner sets itself")
+    nb_path = Path(t["path"])
+    return NotebookSpec(
+        name=name, path=nb_path if nb_path.is_absolute() else REPO_ROOT / nb_path,
+        parameters=dict(t.get("parameters", {})), quick_parameters=dict(t.get("quick_parameters", {})),
+        inputs=dict(t.get("inputs", {})), outputs=list(outputs), description=str(t.get("description", "")))
+
+
+def _array(path: Path, data: dict, key: str) -> list:
+    raw = data.get(key, [])
+    if not isinstance(raw, list) or not all(isinstance(c, dict) for c in raw):
+        _fail(path, key, f"expected an array of tables [[{key}]]")
+    return raw
+
+
+def _check_keys(path: Path, where: str, table: dict, required: set, optional: set) -> None:
+    missing, unknown = required - set(table), set(table) - required - optional
+    if missing or unknown:
+        _fail(path, where, f"needs keys {sorted(required)} (optional: {', '.join(sorted(optional))}); "
+                           f"missing {sorted(missing)}, unknown {sorted(unknown)}")
+
+
+def _check_notebook_and_comparison(path: Path, where: str, table: dict, notebooks: dict) -> None:
+    if table["notebook"] not in notebooks:
+        _fail(path, where, f"notebook = {table['notebook']!r}: no such notebook "
+                           f"(notebooks: {', '.join(notebooks)})")
+    if table.get("comparison", "==") not in COMPARISONS:
+        _fail(path, where, f"comparison = {table['comparison']!r}: expected one of {' '.join(COMPARISONS)}")
+
+
+_CLAIM_REQUIRED = {"statement", "section", "notebook", "metric", "comparison", "threshold"}
+_CLAIM_OPTIONAL = {"figure", "kind", "measured_over", "coverage_metric", "coverage_min", "quick"}
+
+
+def _claim(path: Path, where: str, c: dict, notebooks: dict) -> Claim:
+    """One ``[[claims]]`` table, checked: an accuracy claim must name its coverage and floor."""
+    _check_keys(path, where, c, _CLAIM_REQUIRED, _CLAIM_OPTIONAL)
+    _check_notebook_and_comparison(path, where, c, notebooks)
+    kind = c.get("kind", "estimate")
+    if kind not in CLAIM_KINDS:
+        _fail(path, where, f"kind = {kind!r}: expected one of {', '.join(CLAIM_KINDS)}")
+    has_metric, has_floor = bool(c.get("coverage_metric")), c.get("coverage_min") is not None
+    if kind == "accuracy" and not (has_metric and has_floor):
+        _fail(path, where, f"an accuracy claim ({c['metric']!r}) needs coverage_metric and coverage_min: "
+                           "the fraction it was measured over and a floor on it")
+    if has_metric != has_floor:
+        _fail(path, where, "coverage_metric and coverage_min go together (one is missing)")
+    quick = c.get("quick", {})
+    if not isinstance(quick, dict) or set(quick) - {"threshold", "coverage_min"}:
+        _fail(path, where, f"quick = {quick!r}: expected a table with threshold and/or coverage_min")
+    if "coverage_min" in quick and not has_floor:
+        _fail(path, where, "quick.coverage_min needs coverage_metric and coverage_min")
+    return Claim(**{key: c[key] for key in _CLAIM_REQUIRED | _CLAIM_OPTIONAL if key in c})
+
+
+def _fact(path: Path, where: str, c: dict, notebooks: dict) -> Fact:
+    """One ``[[facts]]`` table, checked."""
+    _check_keys(path, where, c, {"statement", "section", "notebook", "metrics", "set_by"},
+                {"figure", "comparison", "threshold"})
+    _check_notebook_and_comparison(path, where, c, notebooks)
+    if not isinstance(c["metrics"], list) or not c["metrics"] or not all(isinstance(m, str) for m in c["metrics"]):
+        _fail(path, where, f"metrics = {c['metrics']!r}: expected a non-empty list of metric names")
+    if ("comparison" in c) != ("threshold" in c):
+        _fail(path, where, "comparison and threshold go together (one is missing)")
+    return Fact(**c)
 
 
 def _order(notebooks: dict, names: list, *, source) -> list:
@@ -398,6 +511,29 @@ def _plan(config: Config, names: list, overrides: dict, quick: bool, results: Pa
     Returns [(spec, parameters)], parameters being a dict, or a str saying why the
     notebook is skipped.
     """
+    skip = _skipped(config, names, only)
+    runnable = [n for n in names if n not in skip]
+    allowed_by = {n: _notebook_parameter_names(config.notebooks[n]) for n in runnable}
+    _check_config_parameters(config, runnable, allowed_by, quick)
+    _check_overrides(overrides, runnable, allowed_by)
+    plan, will_make = [], set()
+    for name in names:
+        spec = config.notebooks[name]
+        if name in skip:
+            plan.append((spec, skip[name]))
+            continue
+        params = dict(spec.parameters)
+        if quick:
+            params.update(spec.quick_parameters)
+        params.update(_input_parameters(config, spec, overrides, results, will_make))
+        params.update({k: v for k, v in overrides.items() if k in allowed_by[name] and k not in spec.inputs})
+        plan.append((spec, params))
+        will_make.add(name)
+    return plan
+
+
+def _skipped(config: Config, names: list, only: bool) -> dict:
+    """name -> why it cannot run: its notebook does not exist, or (full run) it waits for one that does not."""
     skip = {}
     for name in names:
         spec = config.notebooks[name]
@@ -408,8 +544,11 @@ def _plan(config: Config, names: list, overrides: dict, quick: bool, results: Pa
             waiting = sorted(p for p in spec.input_notebooks() if p in skip or not config.notebooks[p].present)
             if waiting:
                 skip[name] = f"needs the outputs of {', '.join(waiting)}, which cannot run yet"
-    runnable = [n for n in names if n not in skip]
-    allowed_by = {n: _notebook_parameter_names(config.notebooks[n]) for n in runnable}
+    return skip
+
+
+def _check_config_parameters(config: Config, runnable: list, allowed_by: dict, quick: bool) -> None:
+    """Every parameter the config sets, and every one the runner sets, is in the notebook's parameters cell."""
     for name in runnable:
         spec = config.notebooks[name]
         for key in list(spec.parameters) + (list(spec.quick_parameters) if quick else []):
@@ -421,6 +560,10 @@ def _plan(config: Config, names: list, overrides: dict, quick: bool, results: Pa
             if key not in allowed_by[name]:
                 raise ReproduceError(f"{spec.path}: the parameters cell has no {key!r}, which the runner sets "
                                      f"(parameters: {', '.join(allowed_by[name])})")
+
+
+def _check_overrides(overrides: dict, runnable: list, allowed_by: dict) -> None:
+    """Every ``-p`` parameter is one that some notebook to run takes, and not the runner's own."""
     for key in overrides:
         if key in RUNNER_PARAMETERS:
             raise ReproduceError(f"-p {key}: {key} is set by the runner (use --results to choose the folder)")
@@ -430,40 +573,32 @@ def _plan(config: Config, names: list, overrides: dict, quick: bool, results: Pa
             allowed = sorted(set().union(*(allowed_by[n] for n in runnable)) - set(RUNNER_PARAMETERS))
             raise ReproduceError(f"-p {key}: unknown parameter; the notebooks to run ({', '.join(runnable)}) "
                                  f"take: {', '.join(allowed)}")
-    plan, will_make = [], set()
-    for name in names:
-        spec = config.notebooks[name]
-        if name in skip:
-            plan.append((spec, skip[name]))
-            continue
-        params = dict(spec.parameters)
-        if quick:
-            params.update(spec.quick_parameters)
-        missing = []
-        for pname, ref in spec.inputs.items():
-            if pname in overrides:
-                target = Path(str(overrides[pname])).resolve()   # the notebook runs in the repository root
-                params[pname] = str(target)
-                if not target.is_file():
-                    missing.append(f"{target} (given with -p {pname})")
-                continue
-            producer = ref.split("/", 1)[0]
-            target = results / ref
-            # relative to the repository root (where notebooks run) when inside it, so that
-            # executed notebooks and metrics do not depend on where the clone lives
-            params[pname] = _rel(target.resolve())
-            if producer in will_make:
-                continue
+
+
+def _input_parameters(config: Config, spec: NotebookSpec, overrides: dict, results: Path, will_make: set) -> dict:
+    """The paths of a notebook's input files; raises naming every one that is missing."""
+    params, missing = {}, []
+    for pname, ref in spec.inputs.items():
+        if pname in overrides:
+            target = Path(str(overrides[pname])).resolve()   # the notebook runs in the repository root
+            params[pname] = str(target)
             if not target.is_file():
-                why = ("its notebook does not exist yet" if not config.notebooks[producer].present
-                       else f"run notebook {producer} first")
-                missing.append(f"{target} (parameter {pname}, made by {producer}: {why})")
-        if missing:
-            raise ReproduceError(f"notebook {name} needs input file(s) that are missing:\n  " + "\n  ".join(missing))
-        params.update({k: v for k, v in overrides.items() if k in allowed_by[name] and k not in spec.inputs})
-        plan.append((spec, params))
-        will_make.add(name)
-    return plan
+                missing.append(f"{target} (given with -p {pname})")
+            continue
+        producer = ref.split("/", 1)[0]
+        target = results / ref
+        # relative to the repository root (where notebooks run) when inside it, so that
+        # executed notebooks and metrics do not depend on where the clone lives
+        params[pname] = _rel(target.resolve())
+        if producer in will_make:
+            continue
+        if not target.is_file():
+            why = ("its notebook does not exist yet" if not config.notebooks[producer].present
+                   else f"run notebook {producer} first")
+            missing.append(f"{target} (parameter {pname}, made by {producer}: {why})")
+    if missing:
+        raise ReproduceError(f"notebook {spec.name} needs input file(s) that are missing:\n  " + "\n  ".join(missing))
+    return params
 
 
 def _rel(path: Path) -> str:
@@ -592,20 +727,54 @@ def _lookup(metrics: dict, key: str):
     return value
 
 
-def evaluate_claim(claim: Claim, metrics: dict | None):
-    """(measured value, holds) of a claim; holds is None when it cannot be decided."""
-    if metrics is None:
-        return None, None
+def _measured(metrics: dict | None, key: str):
+    """The value of a (dotted) metric, None when absent or null."""
+    if metrics is None or not key:
+        return None
     try:
-        value = _lookup(metrics, claim.metric)
+        return _lookup(metrics, key)
     except KeyError:
-        return None, None
+        return None
+
+
+def _compare(value, comparison: str, threshold):
+    """True/False, or None when the two cannot be compared."""
     if value is None:
-        return None, None
+        return None
     try:
-        return value, bool(COMPARISONS[claim.comparison](value, claim.threshold))
+        return bool(COMPARISONS[comparison](value, threshold))
     except TypeError:
+        return None
+
+
+def claim_criterion(claim: Claim, metrics: dict | None) -> tuple[object, object, bool]:
+    """(threshold, coverage floor, quick) that apply to a claim given a notebook's metrics.
+
+    A quick run (``metrics["quick"]`` true) uses the claim's ``quick`` criterion where it
+    has one; the floor is None for a claim without a coverage.
+    """
+    quick = bool(metrics and metrics.get("quick") is True and claim.quick)
+    source = claim.quick if quick else {}
+    return (source.get("threshold", claim.threshold), source.get("coverage_min", claim.coverage_min), quick)
+
+
+def evaluate_claim(claim: Claim, metrics: dict | None):
+    """(measured value, holds) of a claim; holds is None when it cannot be decided.
+
+    A claim with a coverage holds only when its value meets the threshold *and* the
+    fraction it was measured over (``coverage_metric``) meets its floor, so that an
+    error cannot look better by keeping less.
+    """
+    value = _measured(metrics, claim.metric)
+    threshold, floor, _ = claim_criterion(claim, metrics)
+    holds = _compare(value, claim.comparison, threshold)
+    if holds is None or not claim.coverage_metric:
+        return value, holds
+    coverage = _measured(metrics, claim.coverage_metric)
+    covered = _compare(coverage, ">=", floor)
+    if covered is None:
         return value, None
+    return value, holds and covered
 
 
 def _fmt(value) -> str:
@@ -657,11 +826,109 @@ def _read_metrics(folder: Path):
         return None
 
 
+def _figure_link(results: Path, notebook: str, figure: str) -> str:
+    if not figure:
+        return ""
+    return f"[{figure}]({notebook}/{figure})" if (results / notebook / figure).is_file() else f"{figure} (missing)"
+
+
+def _claim_row(claim: Claim, metrics: dict | None, results: Path) -> tuple[str, bool | None]:
+    """One markdown row of the claims table, and whether the claim holds."""
+    value, holds = evaluate_claim(claim, metrics)
+    status = {True: "yes", False: "**no**", None: "not measured"}[holds]
+    if holds is None and value is not None:
+        status = "undecidable"
+    threshold, floor, quick = claim_criterion(claim, metrics)
+    measured = f"`{claim.metric}` = {_fmt(value)}" if value is not None else f"`{claim.metric}`: —"
+    over = claim.measured_over
+    criterion = f"{claim.comparison} {_fmt(threshold)}"
+    if claim.coverage_metric:
+        over += f"; `{claim.coverage_metric}` = {_fmt(_measured(metrics, claim.coverage_metric))}"
+        criterion += f", coverage >= {_fmt(floor)}"
+    if quick:
+        criterion += " (quick run)"
+    cells = (claim.section, claim.statement, claim.kind, measured, over, criterion, status,
+             _figure_link(results, claim.notebook, claim.figure))
+    return "| " + " | ".join(_cell(x) for x in cells) + " |", holds
+
+
+def _fact_row(fact: Fact, metrics: dict | None, results: Path) -> str:
+    """One markdown row of the set-up facts table."""
+    values = [(key, _measured(metrics, key)) for key in fact.metrics]
+    value = ", ".join(f"`{key}` = {_fmt(v)}" for key, v in values)
+    if fact.comparison:
+        state = {True: "as described", False: "**not as described**", None: "not measured"}[
+            _compare(values[0][1], fact.comparison, fact.threshold)]
+        value += f" ({fact.comparison} {_fmt(fact.threshold)}: {state})"
+    cells = (fact.section, fact.statement, value, fact.set_by, _figure_link(results, fact.notebook, fact.figure))
+    return "| " + " | ".join(_cell(x) for x in cells) + " |"
+
+
+def _claims_section(config: Config, metrics: dict, results: Path) -> list:
+    rows = [_claim_row(c, metrics.get(c.notebook), results) for c in config.claims]
+    held = sum(1 for _, holds in rows if holds)
+    failed = sum(1 for _, holds in rows if holds is False)
+    lines = [
+        f"## Measured claims ({len(rows)}: {held} hold, {failed} do not, {len(rows) - held - failed} not decided)",
+        "",
+        "Each claim is checked against ground truth by evaluation code (`vsrlib.evaluate`), never by the "
+        "observer's own flags. An accuracy claim names the fraction it was measured over and holds only "
+        "when that fraction meets its floor too. A quick run (the tests' mode) is checked against the "
+        "claim's quick criterion where it has one.",
+        "",
+        "| paper (section) | statement | kind | measured | measured over | criterion | holds | figure |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [row for row, _ in rows]
+    return lines + [""]
+
+
+def _facts_section(config: Config, metrics: dict, results: Path) -> list:
+    if not config.facts:
+        return []
+    lines = [
+        f"## Set-up facts ({len(config.facts)}; not claims)",
+        "",
+        "How the scene and the head were built, and figures fixed by the set-up (a search's cap): true by "
+        "construction, so they are shown with their values but are not evidence for the paper.",
+        "",
+        "| paper (section) | set-up fact | value | set by | figure |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [_fact_row(f, metrics.get(f.notebook), results) for f in config.facts]
+    return lines + [""]
+
+
+def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Path) -> list:
+    lines = [f"### {name}", ""]
+    if spec.description:
+        lines += [spec.description, ""]
+    if not spec.present:
+        lines += [f"Not available yet: `{spec.path.name}` does not exist.", ""]
+        if m is None:
+            return lines
+    if m is None:
+        return lines + ["Not run yet (no `metrics.json`).", ""]
+    executed = folder / f"{name}.ipynb"
+    if executed.is_file():
+        lines += [f"Executed notebook: [{name}.ipynb]({name}/{name}.ipynb)", ""]
+        used = _parameters_used(executed)
+        if used:
+            lines += ["Parameters: " + ", ".join(f"`{k} = {v!r}`" for k, v in sorted(used.items())), ""]
+    figures = sorted(p.name for p in folder.glob("*.png"))
+    if figures:
+        lines += ["Figures: " + ", ".join(f"[{f}]({name}/{f})" for f in figures), ""]
+    lines += ["| metric | value |", "|---|---|"]
+    lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in _flatten(m)]
+    return lines + [""]
+
+
 def write_report(config: Config, results) -> Path:
     """Write ``<results>/README.md``: the paper's claims beside the measured metrics.
 
-    Generated from each notebook's ``metrics.json`` and the config's claims; the
-    only hand-typed text is the paper's statements (and section numbers).
+    Generated from each notebook's ``metrics.json`` and the config's claims and facts;
+    the only hand-typed text is the paper's statements (and section numbers). The
+    measured claims and the set-up facts are in separate tables.
     """
     results = Path(results)
     metrics = {n: _read_metrics(results / n) for n in config.notebooks}
@@ -672,53 +939,12 @@ def write_report(config: Config, results) -> Path:
         f"`{config.source.name}`; do not edit by hand. Paper: Abbott & Ahuja, \"Surface reconstruction by "
         "dynamic integration of focus, camera vergence, and stereo\", ICCV 1988.",
         "",
-        "## Claims",
-        "",
-        "| paper (section) | statement | measured | criterion | holds | figure |",
-        "|---|---|---|---|---|---|",
     ]
-    for c in config.claims:
-        value, holds = evaluate_claim(c, metrics.get(c.notebook))
-        status = {True: "yes", False: "**no**", None: "not measured"}[holds]
-        if holds is None and value is not None:
-            status = "undecidable"
-        fig = ""
-        if c.figure:
-            fig_path = results / c.notebook / c.figure
-            fig = f"[{c.figure}]({c.notebook}/{c.figure})" if fig_path.is_file() else f"{c.figure} (missing)"
-        measured = f"`{c.metric}` = {_fmt(value)}" if value is not None else f"`{c.metric}`: —"
-        cells = (c.section, c.statement, measured, f"{c.comparison} {_fmt(c.threshold)}", status, fig)
-        lines.append("| " + " | ".join(_cell(x) for x in cells) + " |")
-    lines += ["", "## Notebooks", ""]
+    lines += _claims_section(config, metrics, results)
+    lines += _facts_section(config, metrics, results)
+    lines += ["## Notebooks", ""]
     for name, spec in config.notebooks.items():
-        folder = results / name
-        lines.append(f"### {name}")
-        lines.append("")
-        if spec.description:
-            lines += [spec.description, ""]
-        m = metrics[name]
-        if not spec.present:
-            lines += [f"Not available yet: `{spec.path.name}` does not exist.", ""]
-            if m is None:
-                continue
-        if m is None:
-            lines += ["Not run yet (no `metrics.json`).", ""]
-            continue
-        executed = folder / f"{name}.ipynb"
-        if executed.is_file():
-            lines.append(f"Executed notebook: [{name}.ipynb]({name}/{name}.ipynb)")
-            lines.append("")
-            used = _parameters_used(executed)
-            if used:
-                lines.append("Parameters: " + ", ".join(f"`{k} = {v!r}`" for k, v in sorted(used.items())))
-                lines.append("")
-        figures = sorted(p.name for p in folder.glob("*.png"))
-        if figures:
-            lines.append("Figures: " + ", ".join(f"[{f}]({name}/{f})" for f in figures))
-            lines.append("")
-        lines += ["| metric | value |", "|---|---|"]
-        lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in _flatten(m)]
-        lines.append("")
+        lines += _notebook_section(name, spec, metrics[name], results / name)
     path = results / "README.md"
     results.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, "\n".join(lines) + "\n")

@@ -39,7 +39,7 @@ def check_target_distance(distance_m) -> float:
 
 
 def calibration_rig(distance_m: float, *, seed: int = 0, noise_sigma: float = 1.0, texture_seed: int | None = None,
-                    scene_path=None, state: HeadState | None = None) -> VirtualHead:
+                    scene_path=None, state: HeadState | None = None, focus_motor=None) -> VirtualHead:
     """A virtual head in front of the calibration target placed at ``distance_m``.
 
     The target (``scenes/calibration.toml``) is moved to the frontal plane z = distance_m
@@ -61,6 +61,10 @@ def calibration_rig(distance_m: float, *, seed: int = 0, noise_sigma: float = 1.
         must be a plane facing the cameras.
     state : HeadState, optional
         Initial head state.
+    focus_motor : FocusMotor or BowedFocusMotor, optional
+        The true (hidden) focus motor; default the world's built-in one. A
+        :class:`vsrlib.world.focus_motor.BowedFocusMotor` tests the calibration with a law
+        that is not the fitted model's form.
 
     Returns
     -------
@@ -78,20 +82,21 @@ def calibration_rig(distance_m: float, *, seed: int = 0, noise_sigma: float = 1.
     if texture_seed is not None:
         target.setdefault("texture", {})["seed"] = int(texture_seed)
     scene = scene_from_dict(data, source=f"{path} (target at {d} m)")
-    return VirtualHead(scene, seed=seed, noise_sigma=noise_sigma, state=state)
+    return VirtualHead(scene, seed=seed, noise_sigma=noise_sigma, state=state, focus_motor=focus_motor)
 
 
 def calibration_target(*, seed: int = 0, noise_sigma: float = 1.0, texture_seed: int | None = None,
-                       scene_path=None):
+                       scene_path=None, focus_motor=None):
     """A ``place_target(distance_m) -> HeadDevice`` for :func:`vsrlib.observer.cues.focus.calibrate_focus`.
 
     Each placement is a new world with its own noise seed (derived from ``seed`` and the
-    distance in millimetres), so no two placements share noise.
+    distance in millimetres), so no two placements share noise; ``focus_motor`` is the
+    hidden motor of every placement (see :func:`calibration_rig`).
     """
     def place_target(distance_m: float):
         d = check_target_distance(distance_m)
         world = calibration_rig(d, seed=int(seed) * 100_003 + int(round(d * 1000)), noise_sigma=noise_sigma,
-                                texture_seed=texture_seed, scene_path=scene_path)
+                                texture_seed=texture_seed, scene_path=scene_path, focus_motor=focus_motor)
         return world.device
 
     return place_target
