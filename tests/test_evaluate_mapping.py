@@ -91,6 +91,20 @@ def test_partial_maps_cover_their_share_of_the_field():
     assert err["gross_error_fraction"] == pytest.approx(1000 / err["n"])
 
 
+def test_mapped_fraction_counts_estimates_right_or_wrong():
+    """What an error over the map is measured over: every mapped direction, whatever its error."""
+    assert em.mapped_fraction(lab_map(), SCENE) == pytest.approx(1.0, abs=1e-9)
+    noisy = lab_map(noise=0.01, seed=1)
+    assert em.mapped_fraction(noisy, SCENE) == pytest.approx(1.0, abs=1e-9)
+    assert em.coverage(noisy, SCENE) < 0.7                  # only 68 % within 1 %, but all mapped
+    assert em.mapped_fraction(lab_map(az_deg=(-30, 0)), SCENE) == pytest.approx(0.5, abs=1e-9)
+    narrow = lab_map(azimuth_range=(-10 * DEG, 10 * DEG), elevation_range=(-12 * DEG, 12 * DEG))
+    assert em.mapped_fraction(narrow, SCENE) == pytest.approx(20 / 60, abs=1e-9)
+    assert em.mapped_fraction(sm.SurfaceMap(), SCENE) == 0.0
+    with pytest.raises(TypeError, match="surface_map must be a SurfaceMap"):
+        em.mapped_fraction("map", SCENE)
+
+
 def test_true_ranges_and_function_truth():
     d = sm.directions_from_angles(np.array([-10 * DEG, 0.0, 40 * DEG]), np.zeros(3))
     t, ids = em.true_ranges(SCENE, d)

@@ -220,13 +220,24 @@ def test_pyvista_rendering_never_raises():
     """pyvista renders off screen when it can; without it (or OpenGL) the result is None and a note."""
     g = np.mgrid[0:40, 0:40].astype(float)
     P = np.stack([g[1] * 0.01, g[0] * 0.01, np.full((40, 40), 2.5)], axis=-1)
+    empty = SimpleNamespace(P_home=P, valid=np.zeros((40, 40), bool))
+    png, note = explore.pyvista_patch_png(empty)
+    assert png is None and (note == "pyvista: no valid points to draw" or note.startswith("pyvista not available"))
     surface = SimpleNamespace(P_home=P, valid=np.ones((40, 40), bool))
     png, note = explore.pyvista_patch_png(surface, fixation_point_home=(0.2, 0.2, 2.5), window_size=(160, 120))
-    assert isinstance(note, str) and note
-    if png is not None:
-        assert _png_shape(png)[:2] == (120, 160)
-    empty = SimpleNamespace(P_home=P, valid=np.zeros((40, 40), bool))
-    assert explore.pyvista_patch_png(empty)[0] is None
+    if png is None:
+        # a machine without pyvista or OpenGL: say so (a visible skip, not a silent pass)
+        assert note.startswith("pyvista not available here (")
+        pytest.skip(note)
+    assert note.endswith(": 1600 points")
+    image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape[:2] == (120, 160)
+    # something was drawn: the points and the red fixation marker are not the background
+    background = np.median(image.reshape(-1, 3), axis=0)
+    drawn = np.any(np.abs(image.astype(int) - background) > 30, axis=-1)
+    assert 0.01 < drawn.mean() < 0.9
+    b, gr, r = (image[..., k].astype(int) for k in range(3))
+    assert np.any((r > 150) & (gr < 80) & (b < 80)), "the red fixation marker is missing"
 
 
 def test_image_png_outlines_the_window():

@@ -248,10 +248,11 @@ def test_lab_run_of_section_6_3(lab, calibration):
     assert m["first_blocking_object"] == "barrel"
     # the occluded point P is stored: on the wall, 3.6 m
     assert record.occlusions[0].occluded_point_home[2] == pytest.approx(3.6, rel=0.005)
-    # the nearer point fixated: both centres on the barrel, within 0.5 % of the true range
+    # the nearer point fixated: both centres on the barrel; measured range errors 9.7e-5
+    # (centres) and 8.6e-5 (vergence), bounds about four times that
     assert m["fixation_object_left"] == m["fixation_object_right"] == "barrel"
-    assert m["fixation_range_rel_error"] < 0.005
-    assert m["vergence_depth_rel_error"] < 0.005
+    assert m["fixation_range_rel_error"] < 4e-4
+    assert m["vergence_depth_rel_error"] < 4e-4
     assert record.attempts[-1].agreement and len(record.attempts) == 2
     # lenses back at the shortest focal length, focused near the fixation range
     assert record.final_state.zoom == pytest.approx(0.0175)
@@ -298,8 +299,9 @@ def test_second_scene_left_view_blocked(calibration):
     assert record.occlusions[0].attempt == 1 and record.occlusions[0].blocked_side == "left"
     assert m["first_attempt_blocked_truth"] == "left"
     assert m["fixation_object_left"] == m["fixation_object_right"] == "post"
-    assert m["fixation_range_rel_error"] < 0.005
-    assert m["vergence_depth_rel_error"] < 0.005
+    # measured 3.3e-4 and 3.1e-4 (a post at 1.6 m): bounds about four times that
+    assert m["fixation_range_rel_error"] < 1.2e-3
+    assert m["vergence_depth_rel_error"] < 1.2e-3
 
 
 def test_unobstructed_target_fixates_at_first_attempt(calibration):
@@ -308,7 +310,8 @@ def test_unobstructed_target_fixates_at_first_attempt(calibration):
     record = fx.fixate(world.device, P, calibration)
     assert record.success and not record.occlusions and len(record.attempts) == 1
     m = ev.fixation_metrics(world, record)
-    assert m["fixation_object_left"] == "wall" and m["fixation_range_rel_error"] < 0.005
+    # measured 5.9e-4 (a wall at 3.4 m, where a focus step is worth more depth): about 3.5 times that
+    assert m["fixation_object_left"] == "wall" and m["fixation_range_rel_error"] < 2e-3
 
 
 def test_fixation_that_cannot_settle_ends_with_a_record(lab, calibration):

@@ -108,7 +108,8 @@ def test_search_agrees_with_exhaustive_sweep(exact_calibration):
         assert 0.5 < result.confidence <= 1.0
 
 
-@pytest.mark.parametrize("noise, limit", [(1.0, 0.001), (4.0, 0.003)])
+# measured medians 1.3e-4 (noise 1) and 4.4e-4 (noise 4): limits about 3.5 times those
+@pytest.mark.parametrize("noise, limit", [(1.0, 5e-4), (4.0, 1.5e-3)])
 def test_search_depth_accuracy_at_105mm(exact_calibration, noise, limit):
     errors = []
     for i, distance in enumerate((2.0, 2.45, 2.9, 3.6)):
@@ -122,7 +123,8 @@ def test_search_depth_accuracy_at_105mm(exact_calibration, noise, limit):
 def test_search_on_the_right_camera_moves_only_its_lens(exact_calibration):
     world = rig(3.0, seed=2)
     result = focus.search_focus(world.device, "right", exact_calibration)
-    assert result.found and result.depth_m == pytest.approx(3.0, rel=0.003)
+    # measured 7.2e-4 off at 3.0 m: about 3.5 times that
+    assert result.found and result.depth_m == pytest.approx(3.0, rel=2.5e-3)
     assert world.device.state.focus_left == 500
 
 

@@ -4,7 +4,10 @@ Every notebook of ``notebooks/reproduce.toml`` whose ``.ipynb`` exists (and whos
 inputs can be made) is run once, in dependency order, into a temporary results
 folder; each test then checks one notebook's ``metrics.json`` against thresholds
 derived from ground truth and the head's geometry, not against stored numbers.
-Add a notebook's checks here when the notebook arrives.
+Where a bound is a figure of merit, it is a few times the figure measured in quick mode
+(stated beside it), so that a tenfold regression fails; where a figure is an error over
+what the observer kept, the fraction kept has a floor too. Add a notebook's checks here
+when the notebook arrives.
 """
 
 from __future__ import annotations
@@ -26,9 +29,13 @@ from vsrlib.world.scene import load_scene, scene_from_dict
 CONFIG = rp.load_config(rp.DEFAULT_CONFIG)
 # Claims the reproduction measures but may honestly not meet (the report says so): the
 # abstract's claim in the ablation, and the full-grid coverage target of the extension.
+# Claims the reproduction measures but may honestly not meet (the report says so): the
+# abstract's claim in the ablation, the full-grid coverage target of the extension, and the
+# Motorcycle comparison with a prior from the pair itself (no oracle).
 MAY_NOT_HOLD = {("07_integration_ablation", "integrated_beats_every_single_cue_on_coverage"),
                 ("07_integration_ablation", "integrated_beats_every_single_cue_on_error"),
-                ("05_six_fixation_map", "full_grid_coverage")}
+                ("05_six_fixation_map", "full_grid_coverage"),
+                ("04_focus_grid_stereo", "motorcycle_margin_pair_prior")}
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +85,10 @@ def test_01_imaging_system(quick_results):
     # the blocking distance lies within the barrel's depth extent along the right camera's sight line
     barrel = scene.objects[scene.object_index("barrel")]
     assert barrel.center_z - barrel.radius - 0.05 < m["blocking_distance_m"] < barrel.center_z + barrel.radius
-    # the defocus check covers 0.5 to 20 px and agrees with the formula within 10 %
+    # the defocus check covers 0.5 to 20 px and agrees with the formula: measured 1.6 % at
+    # worst in quick mode (3.6 % over the full run's 14 distances); 5 %
     assert m["blur_formula_min_px"] <= 0.5 + 1e-6 and m["blur_formula_max_px"] >= 20 - 1e-6
-    assert m["blur_rel_error_max"] < 0.10
+    assert m["blur_rel_error_max"] < 0.05
     # Figure 1: symmetric fixation of the barrel's front point; the vergence point from the
     # angles lies on the barrel within the depth of half a vergence motor step
     assert m["verged_centre_objects"] == {"left": "barrel", "right": "barrel"}
@@ -109,8 +117,9 @@ def test_00_explore(quick_results):
     assert m["fixation_run"] is True and m["fixation_success"] is True
     assert m["occlusion_detected_first_attempt"] is True and 2 <= m["attempts"] <= 4
     assert m["fixation_object_left"] == m["fixation_object_right"] == "barrel"
-    assert 0 <= m["fixation_range_rel_error"] <= 0.005
-    assert 0 <= m["vergence_depth_rel_error"] <= 0.005
+    # measured 9.2e-5 and 8.0e-5 (as notebook 03): bounds about four times that
+    assert 0 <= m["fixation_range_rel_error"] <= 4e-4
+    assert 0 <= m["vergence_depth_rel_error"] <= 4e-4
     scene = load_scene("scenes/lab.toml")
     barrel = scene.objects[scene.object_index("barrel")]
     x, y, z = m["fixation_point_home"]
@@ -128,65 +137,117 @@ def test_02_focus_search(quick_results):
     from vsrlib.observer.cues.calibration import LensCalibration
 
     m = metrics_of(quick_results, "02_focus_search")
-    # issue 3: median |depth error| at 105 mm f/2.8, 1 grey level, 2.0..3.6 m, within 0.3 %
-    assert 0 <= m["median_abs_rel_depth_error_105mm"] <= 0.003
-    assert 1 <= m["max_frames_per_estimate"] <= 11
-    # the fitted lens law at the calibration distances, within 0.2 % of the true distances
-    assert 0 <= m["calibration_max_rel_error"] < 0.002
+    # searches at distances the calibration was not fitted on: measured median 1.3e-4 over
+    # five, all found; the bound is about four times that, the floor on what was found 100 %
+    assert m["searches_105mm_held_out"] >= 5 and m["found_fraction_105mm_held_out"] == 1.0
+    assert 0 <= m["median_abs_rel_depth_error_105mm_held_out"] <= 5e-4
+    assert 1 <= m["max_frames_per_estimate"] <= 11      # the search's own cap (a set-up fact)
+    # the held-out distances lie strictly between the calibration distances, one per gap
+    fitted, held = sorted(m["calibration_distances_m"]), m["calibration_held_out_distances_m"]
+    assert len(held) == len(fitted) - 1 and all(a < h < b for a, h, b in zip(fitted, held, fitted[1:]))
+    # out of sample on this lens: measured 3.4e-4 (17.5 mm) and 3.2e-5 (105 mm); three times that
+    assert 0 <= m["calibration_held_out_max_rel_error"] <= 1e-3
+    assert m["calibration"]["105mm"]["held_out_max_rel_error"] <= 1e-4
+    # a lens whose hidden law bows 3 steps away from the fitted form: the straight-line fit
+    # cannot follow it (measured 7.1e-4 held out, 20 times this lens's at 105 mm) and the
+    # searches through it are worse (median 4.3e-4); a few times those
+    bowed = m["bowed_lens"]
+    assert bowed["bow_steps"] == 3.0
+    assert 10 * m["calibration"]["105mm"]["held_out_max_rel_error"] < bowed["held_out_max_rel_error"] <= 2e-3
+    assert bowed["search_found_fraction"] == 1.0 and bowed["search_median_abs_rel_error"] <= 1.5e-3
+    # the reloaded calibration against the world's hidden motor at three steps: measured
+    # 2.5e-5 (105 mm) and 2.9e-4 (17.5 mm); three times the larger
     cal = LensCalibration.load(quick_results / "02_focus_search" / "focus_calibration.json")
     world = VirtualHead(load_scene("scenes/lab.toml"), seed=0)
     for zoom in (0.105, 0.0175):
-        fitted = cal.at(zoom)
+        fitted_model = cal.at(zoom)
         for step in (300, 600, 900):
             true_u = float(world.truth.in_focus_distance(step, zoom))
-            assert abs(float(fitted.distance(step)) - true_u) / true_u < 0.005
+            assert abs(float(fitted_model.distance(step)) - true_u) / true_u < 1e-3
 
 
 # -------------------------------------------------------------------- 03 fixation
 @pytest.mark.notebooks
 def test_03_fixation(quick_results):
     m = metrics_of(quick_results, "03_fixation")
-    # Section 6.3: the first attempt finds the barrel blocking the right camera
+    # Section 6.3: the first attempt finds the barrel blocking the right camera, and ray
+    # casting agrees on the side (the claim is the comparison, not the observer's flag)
     assert m["occlusion_detected_first_attempt"] is True
     assert m["first_attempt_blocked_truth"] == "right" and m["first_blocking_object"] == "barrel"
+    assert m["occlusion_side_correct"] is True
     assert m["success"] is True and 2 <= m["attempts"] <= 4
     assert m["fixation_object_left"] == "barrel" and m["fixation_object_right"] == "barrel"
-    assert 0 <= m["fixation_range_rel_error"] <= 0.005
-    assert 0 <= m["vergence_depth_rel_error"] <= 0.005
+    # measured 9.7e-5 and 8.6e-5: bounds about four times that (a tenfold regression fails)
+    assert 0 <= m["fixation_range_rel_error"] <= 4e-4
+    assert 0 <= m["vergence_depth_rel_error"] <= 4e-4
 
 
 # ------------------------------------------------------- 04 focus grid and stereo
 @pytest.mark.notebooks
 def test_04_focus_grid_stereo(quick_results):
     m = metrics_of(quick_results, "04_focus_grid_stereo")
-    # issue 5, paper mode on the lab scene: depth error against truth on valid patch pixels
-    assert 0 <= m["patch_mean_abs_rel_error"] <= 0.003
-    assert 0 <= m["patch_gross_error_fraction"] <= 0.005
-    # the curved barrel (Figure 8, footnote 2): the patch's cross-section fits a circle of
-    # the barrel's radius
-    assert m["barrel_radius_rel_error"] <= 0.10
-    # Motorcycle: the seeded matcher's bad-2.0 is no worse than full-range SGBM's
-    assert 0 <= m["motorcycle_bad2_seeded"] <= m["motorcycle_bad2_sgbm"] + 1e-9
+    # paper mode on the lab scene, against truth on the valid patch pixels: measured mean
+    # 8.0e-4 and no gross error over 11.9 % of the image; bounds three times the error, and
+    # a floor on the share kept (the barrel is about 17 % of the image at 2.5 m)
+    assert 0 <= m["patch_mean_abs_rel_error"] <= 2.4e-3
+    assert 0 <= m["patch_gross_error_fraction"] <= 1e-3
+    assert m["patch_valid_fraction"] >= 0.08
+    # the curved barrel (Figure 8, footnote 2): measured radius error 1.0 % over 72 % of the
+    # barrel's pixels; three times that, half the barrel at least
+    assert m["barrel_radius_rel_error"] <= 0.03
+    assert m["valid_fraction_by_object"]["barrel"] >= 0.5
+    assert m["barrel_flat_rms_m"] > 5 * m["barrel_fit_median_abs_residual_m"]   # a circle fits, a line does not
+    # precision against coverage: a stricter filter keeps less, and strictness 0 is the patch itself
+    curve = m["patch_precision_coverage"]
+    kept = curve["kept_fraction"]
+    assert curve["strictness"][0] == 0 and kept[0] == pytest.approx(m["patch_valid_fraction"], abs=1e-9)
+    assert all(b < a for a, b in zip(kept, kept[1:]))
+    assert curve["mean_abs_rel_error"][0] == pytest.approx(m["patch_mean_abs_rel_error"], rel=1e-6)
+    # Motorcycle: the oracle prior beats full-range SGBM (measured margin 0.0057 at half size);
+    # the prior from the pair does not (measured -0.051), and is never better than the oracle
+    mc = m["motorcycle"]
+    assert set(mc) == {"seeded_numpy_oracle", "seeded_opencv_oracle", "seeded_numpy_pair", "seeded_opencv_pair",
+                       "sgbm_full"}
+    assert m["motorcycle_margin_oracle_prior"] >= 0
+    for prior in ("oracle", "pair"):
+        assert m[f"motorcycle_margin_{prior}_prior"] == pytest.approx(
+            mc["sgbm_full"]["bad2"] - mc[f"seeded_opencv_{prior}"]["bad2"], abs=1e-9)
+    assert mc["seeded_opencv_pair"]["bad2"] > mc["seeded_opencv_oracle"]["bad2"]
+    assert mc["seeded_opencv_pair"]["bad2"] < mc["sgbm_full"]["bad2"] + 0.08
 
 
 # --------------------------------------------------------- 05 six-fixation map
 @pytest.mark.notebooks
 def test_05_six_fixation_map(quick_results):
     m = metrics_of(quick_results, "05_six_fixation_map")
-    # Section 6.3: the barrel first (occlusion found by focus), then an occlusion predicted
-    # from the map before the right camera is focused
+    # Section 6.3: the barrel first (occlusion found by focus), then occlusions predicted from
+    # the map before the right camera is focused, each one confirmed by ray casting
     assert m["first_fixation_object"] == "barrel"
     assert m["occlusion_predicted_from_map"] is True
-    assert m["map_occlusions_confirmed"] == 1.0
-    # the composite map against truth (issue 6 limits)
-    assert 0 <= m["mean_abs_rel_error"] <= 0.0015
-    assert 0 <= m["gross_error_fraction"] <= 0.001
+    assert m["map_occlusions_checked"] >= 1 and m["map_occlusions_confirmed"] == 1.0
+    assert m["map_occlusions_true"] == m["map_occlusions_checked"]
+    # the composite map against truth, over its cells in the field: measured mean 4.7e-4 and no
+    # gross error, over 12.7 % of the field after two fixations. Bounds three times the error;
+    # a floor of 0.09 on the share mapped, so a merge filter keeping half as much fails
+    assert 0 <= m["field_mean_abs_rel_error"] <= 1.5e-3
+    assert 0 <= m["field_gross_error_fraction"] <= 1e-3
+    assert m["mapped_fraction"] >= 0.09
+    assert m["coverage"] <= m["mapped_fraction"] + 1e-12      # covered cells are mapped cells
     # coverage is reported per fixation and never shrinks as patches merge
     cov = m["coverage_by_fixation"]
     assert len(cov) == m["fixations"] >= 2
     assert all(b >= a - 1e-9 for a, b in zip(cov, cov[1:])) and 0 < cov[-1] <= 1
     full = m["full_grid_coverage_by_fixation"]
     assert len(full) >= 2 and full[-1] >= cov[-1]
+    # precision against coverage: merging the run's patches again with the filter the run used
+    # gives back the run's map; a stricter filter keeps less, a laxer one more
+    for prefix in ("", "full_grid_"):
+        curve = m[f"{prefix}map_precision_coverage"]
+        at_default = curve["strictness"].index(1.0)
+        assert curve["kept_fraction"][at_default] == pytest.approx(m[f"{prefix}mapped_fraction"], abs=1e-9)
+        assert all(b < a for a, b in zip(curve["kept_fraction"], curve["kept_fraction"][1:]))
+    # without a filter the paper-mode map keeps more and has gross errors (measured 0.3 %)
+    assert m["map_precision_coverage"]["gross_error_fraction"][0] > m["field_gross_error_fraction"]
 
 
 # ----------------------------------------------------------- 06 frontal failure
@@ -196,11 +257,20 @@ def test_06_frontal_failure(quick_results):
     names = set(load_scene("scenes/lab.toml").object_names)
     cov = m["coverage_by_object"]
     assert names <= set(cov["frontal"]) and names <= set(cov["integrated"])
-    # Figure 11: only surfaces near 2.9 m are recovered from the frontal seed
-    assert m["frontal_box_front_coverage"] >= 0.5
-    assert cov["frontal"]["barrel"] <= 0.10 and cov["frontal"]["rear_wall"] <= 0.10
-    # the integrated seeding recovers the barrel the frontal seed misses
-    assert cov["integrated"]["barrel"] >= 0.5 > cov["frontal"]["barrel"]
+    # Figure 11 by construction: the 2.9 m seed's window (+-6 px, the edges rejected) reaches
+    # f B / (d0 +- 5 px) only, so not one barrel or wall pixel is in it
+    from vsrlib.common.optics import focal_length_px
+
+    fB = focal_length_px(head.ZOOM_MIN_M) * head.BASELINE_M
+    d0 = round(fB / m["frontal_depth_m"])
+    assert m["search_depth_range_m"]["frontal"] == pytest.approx([fB / (d0 + 5), fB / (d0 - 5)], rel=1e-9)
+    assert m["frontal_barrel_wall_max_in_window"] == 0.0 and m["frontal_barrel_wall_max_coverage"] == 0.0
+    # measured: of what the window holds, the frontal seed recovers the box front (0.84 of its
+    # camera-facing pixels, 0.72 of the box in the window) and the integrated seeds the barrel
+    # (0.71, nearly all of the 0.72 in their window)
+    assert m["frontal_box_front_coverage"] >= 0.6 and m["frontal_box_in_window"] >= 0.5
+    assert cov["integrated"]["barrel"] >= 0.6 > cov["frontal"]["barrel"]
+    assert cov["integrated"]["barrel"] >= 0.9 * m["integrated_barrel_in_window"]
 
 
 # ------------------------------------------------------- 07 integration ablation
@@ -216,8 +286,10 @@ def test_07_integration_ablation(quick_results):
     for row in a.values():
         assert 0 <= row["coverage"] <= 1 and row["frames"] > 0
     integrated = a["integrated"]
-    # the integrated map is accurate where it exists (the paper-mode patches)
-    assert 0 <= integrated["mean_abs_rel_error"] <= 0.003 and 0 <= integrated["gross_error_fraction"] <= 0.005
+    # the integrated map is accurate where it exists (the paper-mode patches): measured mean 4.7e-4
+    # and no gross error over 12.7 % of the field; three times the error, a floor on the coverage
+    assert 0 <= integrated["mean_abs_rel_error"] <= 1.5e-3 and 0 <= integrated["gross_error_fraction"] <= 1e-3
+    assert integrated["coverage"] >= 0.09
     # it covers more of the field within 1 % than vergence alone and stereo alone over the same scan
     for method in ("vergence_only", "stereo_frontal", "stereo_uniform"):
         assert integrated["coverage"] > a[method]["coverage"], method
@@ -252,11 +324,12 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
     """Every claim of a notebook that ran has a row with its measured value and a verdict
     that follows from metrics.json; claims that do not hold are reported, not hidden."""
     report = (quick_results / "README.md").read_text()
+    claims_part = report.split("## Set-up facts")[0]
     for claim in CONFIG.claims:
         path = quick_results / claim.notebook / "metrics.json"
         if not path.is_file():
             continue
-        row = next(line for line in report.splitlines() if f"`{claim.metric}` =" in line)
+        row = next(line for line in claims_part.splitlines() if f"`{claim.metric}` =" in line)
         value, holds = rp.evaluate_claim(claim, json.loads(path.read_text()))
         assert holds is not None, f"claim not measured: {row}"
         assert ("| yes |" if holds else "| **no** |") in row, row
@@ -264,6 +337,27 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
             assert holds, f"claim not holding in quick mode: {row}"
         if claim.figure:
             assert (quick_results / claim.notebook / claim.figure).is_file()
+    # every accuracy claim states its coverage; facts are in their own table, none of them a claim
+    assert all(c.coverage_metric and c.coverage_min is not None for c in CONFIG.claims if c.kind == "accuracy")
+    facts_part = report.split("## Set-up facts")[1].split("## Notebooks")[0]
+    for fact in CONFIG.facts:
+        if (quick_results / fact.notebook / "metrics.json").is_file():
+            assert fact.statement.replace("|", "\\|") in facts_part
+            assert "not as described" not in facts_part and "not measured" not in facts_part
+
+
+@pytest.mark.notebooks
+def test_the_loop_and_the_ablation_are_deterministic(quick_results, tmp_path):
+    """Same parameters, same bytes: notebooks 05 (the loop) and 07 (the ablation) run again."""
+    again = tmp_path / "again"
+    calibration = quick_results / "02_focus_search" / "focus_calibration.json"
+    # the same calibration path as the first run, so that calibration_source is the same too
+    assert main(["reproduce", "--quick", "--only", "05_six_fixation_map", "07_integration_ablation",
+                 "--jobs", "2", "--results", str(again), "-p", "FOCUS_CALIBRATION", str(calibration)]) == 0
+    for name, files in (("05_six_fixation_map", ("metrics.json", "evaluation_by_fixation.csv", "occlusion_log.csv")),
+                        ("07_integration_ablation", ("metrics.json", "scan.csv", "paired_errors.csv"))):
+        for file in files:
+            assert (again / name / file).read_bytes() == (quick_results / name / file).read_bytes(), f"{name}/{file}"
 
 
 # ------------------------------------- the truth behind notebook 01 can say "no" too

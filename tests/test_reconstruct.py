@@ -390,3 +390,42 @@ def test_reconstruct_rejects_bad_options_before_moving(lab_scene, calibration):
     with pytest.raises(TypeError, match="calibration must be a vsrlib.observer.cues.calibration.LensCalibration"):
         rc.reconstruct(dev, "calibration.json", progress=False)
     assert dev.frames_grabbed == 0 and dev.state == HeadState()
+
+
+# ------------------------------------------- the evaluation of a run, and its coverage
+def test_run_metrics_state_what_their_errors_were_measured_over(lab_run):
+    from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
+
+    world, run = lab_run
+    table = evaluate_reconstruction(world, run)
+    m = reconstruction_metrics(world, run, table=table)
+    # every covered direction is a mapped one; the share mapped grows with the fixations
+    assert list(table["mapped_fraction"]) == m["mapped_fraction_by_fixation"]
+    assert all(c <= f + 1e-12 for c, f in zip(m["coverage_by_fixation"], m["mapped_fraction_by_fixation"]))
+    assert m["mapped_fraction_by_fixation"][0] < m["mapped_fraction"] == m["mapped_fraction_by_fixation"][-1]
+    assert m["mapped_fraction"] == pytest.approx(evaluate.mapped_fraction(run.map, world.truth), abs=1e-12)
+    # the errors over the field are those of the map's cells in the field
+    field = evaluate.depth_errors(run.map, world.truth, field=run.parameters["field_rad"])
+    assert m["field_mean_abs_rel_error"] == field["mean_abs_rel_error"] <= 0.0015
+    # the map's occlusions are checked against the truth's line of sight, not taken from the observer
+    assert m["map_occlusions_checked"] == m["map_occlusions_true"] >= 1 and m["map_occlusions_confirmed"] == 1.0
+
+
+def test_merging_again_with_the_run_filter_gives_back_the_run_map(lab_run):
+    from vsrlib.evaluate.precision import filter_options_at, map_precision_coverage, patch_precision_coverage
+
+    world, run = lab_run
+    assert filter_options_at(1.0) == rc.merge_filter_options()
+    curve = map_precision_coverage(run, world, strictness=(0.0, 1.0, 3.0))
+    assert curve["kept_fraction"][1] == pytest.approx(evaluate.mapped_fraction(run.map, world.truth), abs=1e-12)
+    assert curve["coverage"][1] == pytest.approx(evaluate.coverage(run.map, world.truth), abs=1e-12)
+    # stricter keeps less; no filter keeps more and lets gross errors in
+    assert curve["kept_fraction"][0] > curve["kept_fraction"][1] > curve["kept_fraction"][2]
+    assert curve["gross_error_fraction"][0] > curve["gross_error_fraction"][1]
+    patch = patch_precision_coverage(run.surfaces[0], world, strictness=(0.0, 1.0))
+    keep, _ = rc.reliable_stereo_points(run.surfaces[0])
+    assert patch["kept_fraction"][1] == pytest.approx(keep.mean(), abs=1e-12)
+    assert patch["kept_fraction"][0] == pytest.approx(run.surfaces[0].valid.mean(), abs=1e-12)
+    assert patch["mean_abs_rel_error"][1] < patch["mean_abs_rel_error"][0]
+    with pytest.raises(ValueError, match="strictness must be >= 0.0 and <= 10.0, got -1"):
+        filter_options_at(-1)

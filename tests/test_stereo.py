@@ -5,11 +5,14 @@ seeds the stereo matcher. Every assertion compares the patch with the world's gr
 truth (vsrlib.evaluate.stereo); the algorithm never sees it.
 """
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from vsrlib.common.head import BASELINE_M
+from vsrlib.common.optics import focal_length_px
 from vsrlib.observer.estimate import stereo
 from vsrlib.evaluate import stereo as evaluate_stereo
 from vsrlib.evaluate.fixation import calibrate_for_fixation
@@ -57,8 +60,9 @@ def test_slanted_plane_recovered_from_the_focus_grid(calibration):
     errors = evaluate_stereo.patch_errors(ls, world, truth_maps=truth)
     assert ls.valid[truth["stereo_visible"]].mean() > 0.9
     assert not ls.valid[~truth["stereo_visible"]].any() or ls.valid[~truth["stereo_visible"]].mean() < 0.02
-    assert errors["mean_abs_rel_error"] < 0.003
-    assert errors["gross_error_fraction"] < 0.005
+    # measured mean 5.9e-4 and gross 5e-5 over 72 % of the image: bounds a few times those
+    assert errors["mean_abs_rel_error"] < 2e-3
+    assert errors["gross_error_fraction"] < 5e-4
     # the slant itself: depth against column fitted on the patch matches the truth's
     rows, cols = np.nonzero(ls.valid)
     slope_est = np.polyfit(cols, ls.P_left[..., 2][ls.valid], 1)[0]
@@ -76,11 +80,13 @@ def test_cylinder_in_front_of_a_wall_keeps_its_curvature(calibration):
     assert ls.valid[on_cylinder].mean() > 0.6
     assert not (ls.valid & ~on_cylinder).any() or (ls.valid & ~on_cylinder).sum() < 0.01 * ls.valid.sum()
     errors = evaluate_stereo.patch_errors(ls, world, truth_maps=truth)
-    assert errors["mean_abs_rel_error"] < 0.003
-    assert errors["gross_error_fraction"] < 0.005
+    # measured mean 9.9e-4 and gross 2.5e-3 over 36 % of the image (the cylinder's share kept above)
+    assert errors["mean_abs_rel_error"] < 3e-3
+    assert errors["gross_error_fraction"] < 0.008
     fit = evaluate_stereo.barrel_curvature(ls, world, object_name="cylinder", truth_maps=truth)
-    assert fit["estimated"]["radius_m"] == pytest.approx(0.2, rel=0.10)
-    assert fit["estimated"]["centre_z_m"] == pytest.approx(2.6, abs=0.02)
+    # measured radius 0.2013 (0.7 % off), centre 1 mm off: a few times those
+    assert fit["estimated"]["radius_m"] == pytest.approx(0.2, rel=0.03)
+    assert fit["estimated"]["centre_z_m"] == pytest.approx(2.6, abs=0.005)
     # a flat patch would not fit a line this badly: the curvature is in the data
     assert fit["flat_rms_m"] > 3 * fit["estimated"]["median_abs_residual_m"]
 
@@ -113,9 +119,11 @@ def test_paper_mode_on_the_lab_scene(lab_paper):
     assert i0 <= ls.fixation_cell[0] < i1 and j0 <= ls.fixation_cell[1] < j1
     assert np.allclose(ls.seeds.depth_m[ls.seeds.mask], ls.fixation_depth_m)
     errors = evaluate_stereo.patch_errors(ls, world, truth_maps=truth)
-    assert errors["valid_fraction"] > 0.05
-    assert errors["mean_abs_rel_error"] <= 0.003
-    assert errors["gross_error_fraction"] <= 0.005
+    # measured: 11.9 % of the image kept (the barrel is about 17 %), mean 8.1e-4, no gross error;
+    # a floor on what was kept, and an error bound three times the measured one
+    assert errors["valid_fraction"] > 0.08
+    assert errors["mean_abs_rel_error"] <= 2.4e-3
+    assert errors["gross_error_fraction"] <= 1e-3
     # nothing outside the seeded rectangle
     assert not ls.valid[~np.isfinite(ls.prior)].any()
 
@@ -123,7 +131,9 @@ def test_paper_mode_on_the_lab_scene(lab_paper):
 def test_paper_mode_patch_shows_the_barrel_curvature(lab_paper):
     world, ls, truth = lab_paper
     fit = evaluate_stereo.barrel_curvature(ls, world, truth_maps=truth)
-    assert fit["estimated"]["radius_m"] == pytest.approx(fit["scene_radius_m"], rel=0.10)
+    # measured 0.1189 m against 0.12 m (0.9 % off): three times that
+    assert fit["estimated"]["radius_m"] == pytest.approx(fit["scene_radius_m"], rel=0.03)
+    assert fit["flat_rms_m"] > 5 * fit["estimated"]["median_abs_residual_m"]
 
 
 def test_frontal_seed_recovers_only_the_box_front(lab_fixation, lab_paper, calibration):
@@ -148,6 +158,16 @@ def test_frontal_seed_recovers_only_the_box_front(lab_fixation, lab_paper, calib
     assert again.frames == 0
     again_cov = evaluate_stereo.coverage_by_object(again, world, truth_maps=paper_truth)
     assert again_cov["barrel"] <= 0.10 and again_cov["rear_wall"] <= 0.10
+    # why, by construction: the window of a 2.9 m seed (+-6 px, edges rejected) reaches
+    # f B / (d0 +- 5 px) only, and no barrel or wall pixel has its true disparity there
+    fB = focal_length_px(0.0175) * BASELINE_M
+    d0 = round(fB / 2.9)
+    near, far = evaluate_stereo.search_depth_range(frontal)
+    assert (near, far) == pytest.approx((fB / (d0 + 5), fB / (d0 - 5)), rel=1e-12)
+    in_window = evaluate_stereo.window_holds_truth(frontal, world, truth_maps=truth)
+    assert in_window["barrel"] == 0.0 and in_window["rear_wall"] == 0.0 and in_window["box"] > 0.5
+    unseeded = dataclasses.replace(frontal, prior=np.full_like(frontal.prior, np.nan))
+    assert all(math.isnan(v) for v in evaluate_stereo.search_depth_range(unseeded))
 
 
 # ------------------------------------------------------------------ errors
