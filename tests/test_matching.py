@@ -430,7 +430,7 @@ def test_pair_prior_reads_no_truth_and_resembles_the_oracle():
     # it comes from the images: a pair of identical images has zero disparity everywhere
     flat, _ = coarse_prior_from_pair(left, left, num_disparities=64)
     assert np.nanmax(np.abs(flat)) == 0.0
-    with pytest.raises(ValueError, match="factor must be an integer >= 2"):
+    with pytest.raises(ValueError, match="factor must be >= 2, got 1"):
         coarse_prior_from_pair(left, right, num_disparities=64, factor=1)
 
 

@@ -329,7 +329,7 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
         path = quick_results / claim.notebook / "metrics.json"
         if not path.is_file():
             continue
-        row = next(line for line in claims_part.splitlines() if f"`{claim.metric}` =" in line)
+        row = next(line for line in claims_part.splitlines() if f"| {claim.kind} | `{claim.metric}`" in line)
         value, holds = rp.evaluate_claim(claim, json.loads(path.read_text()))
         assert holds is not None, f"claim not measured: {row}"
         assert ("| yes |" if holds else "| **no** |") in row, row

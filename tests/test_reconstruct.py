@@ -104,9 +104,13 @@ def test_maps_are_copies_that_grow_and_are_accurate(lab_run):
     assert m2.mapped[m1.mapped].all()
     assert run.log.iloc[1].cells_new == m2.n_mapped - m1.n_mapped
     e = evaluate.depth_errors(m2, world.truth)
-    assert e["mean_abs_rel_error"] <= 0.0015
-    assert e["gross_error_fraction"] <= 0.001
-    assert e["per_object"]["barrel"]["n"] > 1000 and e["per_object"]["rear_wall"]["n"] > 1000
+    # measured: mean 4.8e-4 and no gross error over 12.7 % of the field (3.9 % after the first);
+    # the error three times that, and a floor on what was mapped, so that a merge filter keeping
+    # half as much cannot pass with a better error
+    assert e["mean_abs_rel_error"] <= 1.5e-3
+    assert e["gross_error_fraction"] <= 1e-3
+    assert evaluate.mapped_fraction(m2, world.truth) >= 0.09
+    assert e["per_object"]["barrel"]["n"] > 3000 and e["per_object"]["rear_wall"]["n"] > 7000
     assert evaluate.coverage(m2, world.truth) > evaluate.coverage(m1, world.truth)
 
 
@@ -427,5 +431,5 @@ def test_merging_again_with_the_run_filter_gives_back_the_run_map(lab_run):
     assert patch["kept_fraction"][1] == pytest.approx(keep.mean(), abs=1e-12)
     assert patch["kept_fraction"][0] == pytest.approx(run.surfaces[0].valid.mean(), abs=1e-12)
     assert patch["mean_abs_rel_error"][1] < patch["mean_abs_rel_error"][0]
-    with pytest.raises(ValueError, match="strictness must be >= 0.0 and <= 10.0, got -1"):
+    with pytest.raises(ValueError, match="strictness must be >= 0.0 and <= 7.0, got -1"):
         filter_options_at(-1)

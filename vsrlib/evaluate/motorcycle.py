@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.matching import match_seeded
 
 __all__ = [
@@ -278,9 +279,7 @@ def coarse_prior_from_pair(left, right, *, num_disparities, factor=4, grid=(10, 
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 3 (stereo needs a
            coarse initial estimate) and Section 5 step 3.
     """
-    if isinstance(factor, bool) or int(factor) != factor or factor < 2:
-        raise ValueError(f"factor must be an integer >= 2; got {factor!r}")
-    factor = int(factor)
+    factor = check_number("factor", factor, lo=2, integer=True)
     height, width = left.shape
     small = (width // factor, height // factor)
     reduced = [cv2.resize(image, small, interpolation=cv2.INTER_AREA) for image in (left, right)]

@@ -38,11 +38,17 @@ from vsrlib.observer.loop import MERGE_FILTER_DEFAULTS, merge_filter_options, pa
     reliable_stereo_points
 from vsrlib.observer.map.surface_map import FIELD_OF_INTEREST_RAD, SurfaceMap
 
-__all__ = ["STRICTNESS_SWEEP", "PRECISION_COLUMNS", "filter_options_at", "patch_precision_coverage",
+__all__ = ["STRICTNESS_SWEEP", "MAX_STRICTNESS", "PRECISION_COLUMNS", "filter_options_at", "patch_precision_coverage",
            "map_precision_coverage", "precision_metrics"]
 
 STRICTNESS_SWEEP = (0.0, 0.35, 0.7, 1.0, 1.5, 2.2, 3.0)
 """Strictness of the merge filter swept by default (1 = the loop's default filter)."""
+
+MAX_STRICTNESS = 7.0
+"""The strictest setting: margins 42 and 98 px with the default filter."""
+
+MAX_MARGIN_PX = 100
+"""The largest margin :func:`vsrlib.observer.loop.merge_filter_options` accepts."""
 
 PRECISION_COLUMNS = ("strictness", "kept_fraction", "mean_abs_rel_error", "gross_error_fraction", "coverage")
 """Columns of :func:`patch_precision_coverage` and :func:`map_precision_coverage`."""
@@ -54,26 +60,28 @@ def filter_options_at(strictness: float) -> dict:
     Parameters
     ----------
     strictness : float
-        0 (no filter: every valid pixel kept) .. 10; 1 gives the defaults.
+        0 (no filter: every valid pixel kept) .. :data:`MAX_STRICTNESS`; 1 gives the defaults.
 
     Returns
     -------
     dict
-        ``edge_margin_px`` and ``failed_margin_px`` times ``strictness`` (rounded),
+        ``edge_margin_px`` and ``failed_margin_px`` times ``strictness`` (rounded, at most
+        :data:`MAX_MARGIN_PX`),
         ``max_local_cost_ratio`` divided by sqrt(``strictness``) (None at 0), the others
         at their defaults.
     """
-    s = check_number("strictness", strictness, lo=0.0, hi=10.0)
+    s = check_number("strictness", strictness, lo=0.0, hi=MAX_STRICTNESS)
     if s == 0:
         return merge_filter_options(edge_margin_px=0, failed_margin_px=0, max_local_cost_ratio=None)
     d = MERGE_FILTER_DEFAULTS
-    return merge_filter_options(edge_margin_px=int(round(d["edge_margin_px"] * s)),
-                                failed_margin_px=int(round(d["failed_margin_px"] * s)),
+    # the filter takes margins of at most MAX_MARGIN_PX
+    return merge_filter_options(edge_margin_px=min(MAX_MARGIN_PX, int(round(d["edge_margin_px"] * s))),
+                                failed_margin_px=min(MAX_MARGIN_PX, int(round(d["failed_margin_px"] * s))),
                                 max_local_cost_ratio=d["max_local_cost_ratio"] / math.sqrt(s))
 
 
 def _sweep(strictness) -> tuple:
-    values = tuple(check_number("strictness", s, lo=0.0, hi=10.0) for s in strictness)
+    values = tuple(check_number("strictness", s, lo=0.0, hi=MAX_STRICTNESS) for s in strictness)
     if not values:
         raise ValueError("strictness must hold at least one value")
     return values
