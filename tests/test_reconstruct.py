@@ -111,9 +111,13 @@ def test_maps_are_copies_that_grow_and_are_accurate(lab_run):
     assert m2.mapped[m1.mapped].all()
     assert run.log.iloc[1].cells_new == m2.n_mapped - m1.n_mapped
     e = evaluate.depth_errors(m2, world.truth)
-    assert e["mean_abs_rel_error"] <= 0.0015
-    assert e["gross_error_fraction"] <= 0.001
-    assert e["per_object"]["barrel"]["n"] > 1000 and e["per_object"]["rear_wall"]["n"] > 1000
+    # measured: mean 4.8e-4 and no gross error over 12.7 % of the field (3.9 % after the first);
+    # the error three times that, and a floor on what was mapped, so that a merge filter keeping
+    # half as much cannot pass with a better error
+    assert e["mean_abs_rel_error"] <= 1.5e-3
+    assert e["gross_error_fraction"] <= 1e-3
+    assert evaluate.mapped_fraction(m2, world.truth) >= 0.09
+    assert e["per_object"]["barrel"]["n"] > 3000 and e["per_object"]["rear_wall"]["n"] > 7000
     assert evaluate.coverage(m2, world.truth) > evaluate.coverage(m1, world.truth)
 
 
@@ -430,3 +434,42 @@ def test_selection_defaults_resolve_by_mode():
     assert rc.DEFAULT_STEPS_RAD["paper"] != rc.DEFAULT_STEPS_RAD["full_grid"]
     with pytest.raises(ValueError, match="mode must be one of"):
         rc.SelectionOptions().for_mode("frontal")
+
+
+# ------------------------------------------- the evaluation of a run, and its coverage
+def test_run_metrics_state_what_their_errors_were_measured_over(lab_run):
+    from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
+
+    world, run = lab_run
+    table = evaluate_reconstruction(world, run)
+    m = reconstruction_metrics(world, run, table=table)
+    # every covered direction is a mapped one; the share mapped grows with the fixations
+    assert list(table["mapped_fraction"]) == m["mapped_fraction_by_fixation"]
+    assert all(c <= f + 1e-12 for c, f in zip(m["coverage_by_fixation"], m["mapped_fraction_by_fixation"]))
+    assert m["mapped_fraction_by_fixation"][0] < m["mapped_fraction"] == m["mapped_fraction_by_fixation"][-1]
+    assert m["mapped_fraction"] == pytest.approx(evaluate.mapped_fraction(run.map, world.truth), abs=1e-12)
+    # the errors over the field are those of the map's cells in the field
+    field = evaluate.depth_errors(run.map, world.truth, field=run.parameters["field_rad"])
+    assert m["field_mean_abs_rel_error"] == field["mean_abs_rel_error"] <= 0.0015
+    # the map's occlusions are checked against the truth's line of sight, not taken from the observer
+    assert m["map_occlusions_checked"] == m["map_occlusions_true"] >= 1 and m["map_occlusions_confirmed"] == 1.0
+
+
+def test_merging_again_with_the_run_filter_gives_back_the_run_map(lab_run):
+    from vsrlib.evaluate.precision import filter_options_at, map_precision_coverage, patch_precision_coverage
+
+    world, run = lab_run
+    assert filter_options_at(1.0) == mf.MergeFilterOptions()
+    curve = map_precision_coverage(run, world, strictness=(0.0, 1.0, 3.0))
+    assert curve["kept_fraction"][1] == pytest.approx(evaluate.mapped_fraction(run.map, world.truth), abs=1e-12)
+    assert curve["coverage"][1] == pytest.approx(evaluate.coverage(run.map, world.truth), abs=1e-12)
+    # stricter keeps less; no filter keeps more and lets gross errors in
+    assert curve["kept_fraction"][0] > curve["kept_fraction"][1] > curve["kept_fraction"][2]
+    assert curve["gross_error_fraction"][0] > curve["gross_error_fraction"][1]
+    patch = patch_precision_coverage(run.surfaces[0], world, strictness=(0.0, 1.0))
+    keep, _ = mf.reliable_stereo_points(run.surfaces[0])
+    assert patch["kept_fraction"][1] == pytest.approx(keep.mean(), abs=1e-12)
+    assert patch["kept_fraction"][0] == pytest.approx(run.surfaces[0].valid.mean(), abs=1e-12)
+    assert patch["mean_abs_rel_error"][1] < patch["mean_abs_rel_error"][0]
+    with pytest.raises(ValueError, match="strictness must be >= 0.0 and <= 7.0, got -1"):
+        filter_options_at(-1)
