@@ -135,13 +135,17 @@ def test_figure3_view_finds_the_occlusion_beside_the_barrel(lab_run):
 def test_save_writes_map_and_logs(lab_run, tmp_path):
     _, run = lab_run
     written = run.save(tmp_path)
-    assert {"surface_map.npz", "surface_map.ply", "fixation_log.csv", "occlusion_log.csv",
+    assert {"surface_map.npz", "surface_map.ply", "fixation_log.csv", "occlusion_log.csv", "timings.csv",
             "map_after_fixation_1.npz", "map_after_fixation_2.npz"} <= set(written)
     loaded = SurfaceMap.load(tmp_path / "surface_map.npz")
     np.testing.assert_array_equal(loaded.mapped, run.map.mapped)
     import pandas as pd
     log = pd.read_csv(tmp_path / "fixation_log.csv")
-    assert list(log.columns) == list(rc.LOG_COLUMNS) and len(log) == 2
+    # the log's bytes do not depend on the run: the seconds are in timings.csv
+    assert list(log.columns) == [c for c in rc.LOG_COLUMNS if c != "seconds"] and len(log) == 2
+    timings = pd.read_csv(tmp_path / "timings.csv")
+    assert list(timings.columns) == ["fixation", "seconds"]
+    np.testing.assert_allclose(timings["seconds"], run.log["seconds"], rtol=1e-5)
 
 
 def test_same_seed_same_result(lab_scene, calibration, lab_run):

@@ -93,16 +93,6 @@ def test_parse_value_matches_papermill(text):
     assert type(rp.parse_value(text)) is type(_resolve_type(text))
 
 
-def test_check_parameters_names_the_bad_parameter():
-    rp.check_parameters(SEED=(0, int), SIGMA=(1, float), NAME=("x", str), QUICK=(True, bool))
-    with pytest.raises(TypeError, match=r"notebook parameter SEED must be int, got str 'oops'"):
-        rp.check_parameters(SEED=("oops", int))
-    with pytest.raises(TypeError, match=r"notebook parameter SEED must be int, got bool True"):
-        rp.check_parameters(SEED=(True, int))
-    with pytest.raises(TypeError, match=r"QUICK must be bool, got int 1"):
-        rp.check_parameters(QUICK=(1, bool))
-
-
 def test_config_order_follows_inputs_not_file_order(tmp_path):
     config = rp.load_config(tiny_config(tmp_path, consumer_first=True))
     assert list(config.notebooks) == ["consumer", "producer", "later"]
@@ -157,6 +147,27 @@ def test_run_in_dependency_order_writes_results_and_report(tmp_path, capsys):
     assert json.loads((results / "producer" / "metrics.json").read_text())["value"] == 5
     assert "`VALUE = 5`" in (results / "README.md").read_text()
     assert "`doubled` = 42" in (results / "README.md").read_text()   # consumer's results kept
+
+
+def test_executed_notebook_carries_no_run_metadata(tmp_path):
+    """Two runs with the same parameters give the same executed notebook, byte for byte."""
+    config = tiny_config(tmp_path, with_missing=False)
+    results = tmp_path / "results"
+    rp.reproduce(config, results=results, only=["producer"])
+    executed = results / "producer" / "producer.ipynb"
+    first = executed.read_bytes()
+    rp.reproduce(config, results=results, only=["producer"])
+    assert executed.read_bytes() == first
+    nb = json.loads(first)
+    papermill_meta = nb["metadata"]["papermill"]
+    assert not rp.RUN_METADATA & set(papermill_meta)
+    assert papermill_meta["parameters"]["VALUE"] == 21           # what the report reads is kept
+    for cell in nb["cells"]:
+        assert "execution" not in cell["metadata"]
+        assert not {"start_time", "end_time", "duration"} & set(cell["metadata"].get("papermill", {}))
+        assert cell["metadata"].get("papermill", {}).get("status", "completed") == "completed"
+    # and it is still a notebook Jupyter reads
+    nbformat.validate(nbformat.reads(first.decode(), as_version=4))
 
 
 def test_parallel_jobs_respect_inputs(tmp_path, capsys):

@@ -348,15 +348,16 @@ def plot_coverage_bars(coverage: dict, *, ylabel: str = "coverage (depth within 
 
 def plot_motorcycle_table(table):
     """Bad-2.0 and density of each method on Motorcycle (a table of
-    :func:`vsrlib.evaluate.motorcycle.compare_on_motorcycle`)."""
+    :func:`vsrlib.evaluate.motorcycle.compare_on_motorcycle`).
+
+    The table's timings are not drawn: a committed figure must not change from run to
+    run (``benchmarks/bench_stereo.py`` measures the speed)."""
     panels = [("bad2", "bad-2.0 (missing counts as bad)"), ("density", "density")]
-    if "seconds" in table:
-        panels.append(("seconds", "median wall time (s, not in metrics)"))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.6))
     colours = ["tab:blue", "tab:green", "tab:gray", "tab:orange"]
     for ax, (column, label) in zip(axes, panels):
         ax.bar(table["method"], table[column], color=[colours[k % len(colours)] for k in range(len(table))])
-        top = 1.05 if column != "seconds" else 1.15 * float(table[column].max())
+        top = 1.05
         for k, v in enumerate(table[column]):
             ax.text(k, v + 0.01 * top, f"{v:.3f}", ha="center", fontsize=8)
         ax.set_ylabel(label)

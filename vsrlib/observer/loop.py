@@ -771,8 +771,10 @@ class Reconstruction:
 
     def save(self, out_dir, *, per_fixation_maps: bool = True, ply: bool = True) -> dict:
         """Write the map (``surface_map.npz`` and, with ``ply``, ``surface_map.ply``),
-        the logs (``fixation_log.csv``, ``occlusion_log.csv``) and, with
-        ``per_fixation_maps``, ``map_after_fixation_<k>.npz`` into ``out_dir``.
+        the logs (``fixation_log.csv`` without the ``seconds`` column, so that the same
+        run gives the same bytes; ``occlusion_log.csv``), the seconds per fixation
+        (``timings.csv``) and, with ``per_fixation_maps``, ``map_after_fixation_<k>.npz``
+        into ``out_dir``.
 
         Returns
         -------
@@ -792,7 +794,9 @@ class Reconstruction:
                 for k, m in enumerate(self.maps, start=1):
                     name = f"map_after_fixation_{k}.npz"
                     written[name] = m.save(out / name)
-        for name, frame in (("fixation_log.csv", self.log), ("occlusion_log.csv", self.occlusions)):
+        tables = (("fixation_log.csv", self.log.drop(columns="seconds")), ("occlusion_log.csv", self.occlusions),
+                  ("timings.csv", self.log[["fixation", "seconds"]]))
+        for name, frame in tables:
             atomic_write_text(out / name, frame.to_csv(index=False, float_format="%.6g"))
             written[name] = out / name
         return written

@@ -28,7 +28,10 @@ with a note, so adding a notebook is one table.
 
 Each notebook runs with papermill (kernel ``python3``, working directory the
 repository root) into ``results/.tmp-<name>/`` with ``OUT_DIR`` pointing there; the
-executed copy is saved there as ``<name>.ipynb``. Only after it succeeds and wrote its
+executed copy is saved there as ``<name>.ipynb``, without the metadata that depends on
+the run (:func:`strip_run_metadata`). The executed copy is a record of the run (its
+outputs show timings and progress) and is not committed (``.gitignore``); nor are the
+``timings.csv`` files some notebooks write beside their tables. Only after it succeeds and wrote its
 outputs is ``results/<name>/`` replaced by it (old folder renamed aside, new one
 renamed in, old deleted), so a failing notebook leaves the previous results of that
 notebook untouched. A failure stops the run with a message naming the notebook, the
@@ -37,8 +40,9 @@ cell and the error, and a non-zero exit status.
 Finally ``results/README.md`` is generated from every notebook's ``metrics.json``
 and the claims: nothing in it is typed by hand except the paper's statements.
 
-This module also provides :func:`check_parameters`, the type check that every
-notebook's first code cell calls.
+What a notebook does in its own first cells (the type check of its parameters, its
+paths resolved against the repository root, the fallbacks for missing inputs) is in
+:mod:`vsrlib.study.notebook`.
 """
 
 from __future__ import annotations
@@ -70,7 +74,7 @@ COMPARISONS = {
 
 __all__ = [
     "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Config",
-    "check_parameters", "parse_value", "load_config", "run_order", "reproduce",
+    "parse_value", "strip_run_metadata", "load_config", "run_order", "reproduce",
     "write_report", "evaluate_claim", "add_subparser",
 ]
 
@@ -81,39 +85,6 @@ class ReproduceError(Exception):
 
 class NotebookFailed(Exception):
     """A notebook raised an error; its previous results were left untouched."""
-
-
-# ------------------------------------------------------------- notebook parameters
-def check_parameters(**parameters) -> None:
-    """Check the types of a notebook's parameters; raise TypeError naming the bad one.
-
-    Call it in the notebook's first code cell after the ``parameters`` cell::
-
-        check_parameters(SCENE=(SCENE, str), SEED=(SEED, int), QUICK=(QUICK, bool))
-
-    Parameters
-    ----------
-    **parameters : (value, type or tuple of types)
-        ``bool`` is not accepted as ``int`` or ``float``; an ``int`` is accepted
-        where ``float`` is asked for.
-
-    Raises
-    ------
-    TypeError
-        ``notebook parameter SEED must be int, got str 'oops'``.
-    """
-    for name, spec in parameters.items():
-        try:
-            value, types = spec
-        except (TypeError, ValueError):
-            raise TypeError(f"check_parameters({name}=...) needs a (value, type) pair, got {spec!r}") from None
-        types = types if isinstance(types, tuple) else (types,)
-        if float in types and int not in types:
-            types = types + (int,)
-        ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
-        if not ok:
-            allowed = " or ".join(t.__name__ for t in types)
-            raise TypeError(f"notebook parameter {name} must be {allowed}, got {type(value).__name__} {value!r}")
 
 
 def parse_value(text: str):
@@ -364,6 +335,44 @@ def _replace_dir(new: Path, final: Path) -> None:
         shutil.rmtree(backup)
 
 
+RUN_METADATA = {"start_time", "end_time", "duration", "input_path", "output_path", "environment_variables"}
+"""Papermill's notebook metadata that depends on the run (when, how long, where the clone lives)."""
+
+
+def strip_run_metadata(executed) -> None:
+    """Remove what depends on the run from an executed notebook's metadata, in place.
+
+    Papermill records when and for how long the notebook and each cell ran, and the
+    absolute paths of its input and output; Jupyter records each cell's execution
+    timestamps; the cells papermill adds get random ids. They are dropped (the ids made
+    from the cell's tag and position), so that two runs of the same notebook with the same
+    parameters differ only where a cell printed something that depends on the run (a
+    timing, a progress bar). Kept: the parameters, papermill's version, and each
+    cell's status and exception.
+
+    Parameters
+    ----------
+    executed : path
+        The executed ``.ipynb`` (rewritten in place, atomically).
+    """
+    import nbformat
+
+    executed = Path(executed)
+    nb = nbformat.read(str(executed), as_version=4)
+    papermill_meta = nb.metadata.get("papermill", {})
+    for key in RUN_METADATA:
+        papermill_meta.pop(key, None)
+    for k, cell in enumerate(nb.cells):
+        cell.metadata.pop("execution", None)
+        for key in ("start_time", "end_time", "duration"):
+            cell.metadata.get("papermill", {}).pop(key, None)
+        added_by = _PAPERMILL_TAGS & set(cell.metadata.get("tags", []))
+        if added_by and "id" in cell:     # papermill gives the cells it adds random ids
+            cell.id = f"{min(added_by)}-{k}"
+    text = nbformat.writes(nb)
+    atomic_write_text(executed, text if text.endswith("\n") else text + "\n")
+
+
 def _run_one(spec: NotebookSpec, parameters: dict, results: Path, progress: bool) -> None:
     import papermill
 
@@ -385,6 +394,7 @@ def _run_one(spec: NotebookSpec, parameters: dict, results: Path, progress: bool
     except Exception as e:  # kernel died, notebook unreadable, ...
         raise NotebookFailed(f"notebook {spec.name} could not be executed: {type(e).__name__}: {e}"
                              f"\n  (the previous {results / spec.name} is untouched)") from None
+    strip_run_metadata(executed)
     missing = [o for o in spec.outputs if not (tmp / o).is_file()]
     if missing:
         raise NotebookFailed(f"notebook {spec.name} ran but did not write its declared outputs {missing} "
