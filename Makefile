@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: reproduce test bench lab clean-venv
+.PHONY: reproduce test browser bench lab clean-venv
 
 $(STAMP): environment.txt pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -17,17 +17,27 @@ $(STAMP): environment.txt pyproject.toml
 reproduce: $(STAMP)
 	$(PY) -m vsrlib reproduce --jobs 2
 
-## run the test suite (unit tests and quick-mode notebook tests)
-test: $(STAMP)
-	$(PY) -m pytest
+## run the test suite (unit tests, quick-mode notebook tests, JupyterLab in headless Chromium)
+test: $(STAMP) browser
+	VSR_REQUIRE_BROWSER=1 $(PY) -m pytest
+
+## Debian's Chromium and its WebDriver for tests/test_lab_browser.py, installed when missing
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
+browser:
+	@command -v chromium >/dev/null && command -v chromedriver >/dev/null || { \
+	  $(SUDO) apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	    chromium chromium-driver; }
 
 ## timing tables (not part of the tests)
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 
-## open the notebooks in JupyterLab
+## open the notebooks in JupyterLab (kernels start in notebooks/; the notebooks take their
+## paths from the repository root); LAB_ARGS: more options, e.g. LAB_ARGS="--no-browser --port=8899"
+LAB_ARGS ?=
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks/
+	$(VENV)/bin/jupyter lab notebooks/ $(if $(filter 0,$(shell id -u)),--allow-root) $(LAB_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)

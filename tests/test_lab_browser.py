@@ -1,0 +1,358 @@
+"""JupyterLab for real: the notebooks run where ``make lab`` opens them, in headless Chromium.
+
+A person opens the study with ``make lab``: JupyterLab on ``notebooks/``, each kernel
+starting in ``notebooks/``, not in the repository root where the runner works. This test
+does the same in a copy of the repository (so the notebooks write their results into the
+copy, not into ``results/``): it starts JupyterLab with the command ``make lab`` runs
+(read from ``make -n lab``), opens notebooks in Debian's Chromium through Selenium, runs
+all cells from the **Run** menu, and checks what a person would see: no error output,
+the explorer's widgets drawn, a new image after a slider moves, a plot after the focus
+sweep button. Screenshots are kept in ``test-artifacts/browser/`` (git-ignored).
+
+``make test`` installs Chromium and its driver when they are missing and sets
+``VSR_REQUIRE_BROWSER=1``, so there a missing browser fails the test instead of
+skipping it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import nbformat
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ARTIFACTS = REPO / "test-artifacts" / "browser"
+CHROMIUM = shutil.which("chromium")
+CHROMEDRIVER = shutil.which("chromedriver")
+# headless Chromium as root on a machine without network (see the project's notes)
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--window-size=1500,1100")
+TOKEN = "vsr-browser-test"
+# the inputs the notebooks read from earlier notebooks, copied with the repository
+INPUTS = ("results/02_focus_search/focus_calibration.json", "results/03_fixation/fixation_record.json")
+RUN_ALL_TIMEOUT_S = 600
+
+pytestmark = pytest.mark.browser
+
+
+def _need_browser():
+    missing = [name for name, path in (("chromium", CHROMIUM), ("chromedriver", CHROMEDRIVER)) if path is None]
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        missing.append("the selenium package")
+    if missing:
+        message = (f"{' and '.join(missing)} not found: `make test` installs them "
+                   "(apt-get install chromium chromium-driver; selenium is pinned in environment.txt)")
+        if os.environ.get("VSR_REQUIRE_BROWSER") == "1":
+            pytest.fail(message)
+        pytest.skip(message)
+
+
+# ------------------------------------------------------------------ the set-up
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory) -> Path:
+    """A copy of the repository's code, notebooks, scenes and the inputs of earlier notebooks."""
+    _need_browser()
+    root = tmp_path_factory.mktemp("lab") / "clone"
+    for folder in ("vsrlib", "notebooks", "scenes"):
+        shutil.copytree(REPO / folder, root / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("Makefile", "environment.txt", "pyproject.toml"):
+        shutil.copy2(REPO / name, root / name)
+    for name in INPUTS:
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(REPO / name, root / name)
+    return root
+
+
+def make_lab_command(root: Path, port: int) -> list:
+    """The command ``make lab`` runs (``make -n`` prints it), with a port and a token."""
+    lab_args = f"--no-browser --port={port} --ServerApp.ip=127.0.0.1 --IdentityProvider.token={TOKEN}"
+    dry = subprocess.run(["make", "-n", "-C", str(root), "lab", f"VENV={sys.prefix}", f"LAB_ARGS={lab_args}"],
+                         capture_output=True, text=True, check=True).stdout
+    lines = [line for line in dry.splitlines() if " lab notebooks/" in line]
+    assert len(lines) == 1, f"`make -n lab` should print one `jupyter lab notebooks/` command, got:\n{dry}"
+    return lines[0].split()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def lab(clone, tmp_path_factory):
+    """JupyterLab started as ``make lab`` starts it, in the copy; stopped at the end."""
+    home = tmp_path_factory.mktemp("jupyter")
+    tracker = home / "settings" / "@jupyterlab" / "notebook-extension" / "tracker.jupyterlab-settings"
+    tracker.parent.mkdir(parents=True)
+    tracker.write_text(json.dumps({"windowingMode": "none"}))    # every cell in the page, for the checks
+    news = home / "settings" / "@jupyterlab" / "apputils-extension" / "notification.jupyterlab-settings"
+    news.parent.mkdir(parents=True)
+    news.write_text(json.dumps({"fetchNews": "false"}))           # no pop-up over the page
+    env = dict(os.environ, PYTHONPATH=str(clone), JUPYTER_CONFIG_DIR=str(home / "config"),
+               JUPYTER_RUNTIME_DIR=str(home / "runtime"), JUPYTERLAB_SETTINGS_DIR=str(home / "settings"),
+               JUPYTERLAB_WORKSPACES_DIR=str(home / "workspaces"))
+    port = _free_port()
+    log = open(home / "server.log", "w")
+    server = subprocess.Popen(make_lab_command(clone, port), cwd=clone, env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_for_server(base, server, home / "server.log")
+        yield base
+    finally:
+        server.terminate()
+        try:
+            server.wait(20)
+        except subprocess.TimeoutExpired:
+            server.kill()
+        log.close()
+
+
+def _wait_for_server(base: str, server, log: Path, timeout_s: float = 120) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if server.poll() is not None:
+            pytest.fail(f"JupyterLab exited with status {server.returncode}:\n{log.read_text()[-3000:]}")
+        try:
+            urllib.request.urlopen(f"{base}/api/status?token={TOKEN}", timeout=5)
+            return
+        except OSError:
+            time.sleep(0.5)
+    pytest.fail(f"JupyterLab did not answer within {timeout_s} s:\n{log.read_text()[-3000:]}")
+
+
+@pytest.fixture(scope="module")
+def browser(lab, tmp_path_factory):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in CHROMIUM_FLAGS + (f"--user-data-dir={tmp_path_factory.mktemp('chromium')}",):
+        options.add_argument(flag)
+    driver = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
+    driver.set_page_load_timeout(120)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+# ------------------------------------------------------------ driving the page
+def _wait(condition, timeout_s: float, what: str, driver, shot: str):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.5)
+    driver.save_screenshot(str(ARTIFACTS / f"{shot}-timeout.png"))
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what} (screenshot {shot}-timeout.png)")
+
+
+def panel(driver):
+    """The notebook shown (JupyterLab keeps other open notebooks in the page, hidden)."""
+    from selenium.webdriver.common.by import By
+
+    shown = driver.find_elements(By.CSS_SELECTOR, ".jp-NotebookPanel:not(.lm-mod-hidden)")
+    return shown[0] if shown else driver
+
+
+def _kernel_status(driver) -> str:
+    from selenium.webdriver.common.by import By
+
+    found = panel(driver).find_elements(By.CSS_SELECTOR, ".jp-Notebook-ExecutionIndicator")
+    return found[0].get_attribute("data-status") if found else ""
+
+
+def _prompts(driver) -> list:
+    from selenium.webdriver.common.by import By
+
+    return [p.get_attribute("textContent").strip()
+            for p in panel(driver).find_elements(By.CSS_SELECTOR, ".jp-CodeCell .jp-InputArea-prompt")]
+
+
+def choose(driver, menu: str, item: str, shot: str) -> None:
+    """Click a menu of JupyterLab's menu bar, then one of its items (by their labels)."""
+    from selenium.webdriver.common.by import By
+
+    found = [m for m in driver.find_elements(By.CSS_SELECTOR, ".lm-MenuBar-itemLabel") if m.text == menu]
+    assert found, f"JupyterLab's menu bar has no {menu} menu"
+    found[0].click()
+
+    def entry():
+        return [e for e in driver.find_elements(By.CSS_SELECTOR, ".lm-Menu-itemLabel") if e.text == item]
+
+    _wait(entry, 20, f"{menu} > {item}", driver, shot)[0].click()
+
+
+def open_and_run_all(driver, base: str, name: str) -> None:
+    """Open a notebook, wait for its kernel, choose Run > Run All Cells; assert every cell ran
+    without an error (a screenshot of the page is saved either way)."""
+    from selenium.webdriver.common.by import By
+
+    driver.get(f"{base}/lab/tree/{name}.ipynb?token={TOKEN}")
+    _wait(lambda: _kernel_status(driver) == "idle", 180, f"the kernel of {name}", driver, name)
+    choose(driver, "Run", "Run All Cells", name)
+
+    def executed(prompt):
+        return prompt.startswith("[") and prompt[1:-2].strip().isdigit()
+
+    def finished():
+        # every cell ran, or the run stopped at a cell that raised (JupyterLab runs no further)
+        prompts = _prompts(driver)
+        if not prompts or any("*" in p for p in prompts) or _kernel_status(driver) != "idle":
+            return False
+        return all(map(executed, prompts)) or (any(map(executed, prompts)) and error_outputs(driver))
+
+    _wait(finished, RUN_ALL_TIMEOUT_S, f"all cells of {name} to run", driver, name)
+    driver.save_screenshot(str(ARTIFACTS / f"{name}-run-all.png"))
+    errors = error_outputs(driver)
+    assert not errors, f"Run All in JupyterLab stopped at an error in {name}:\n" + "\n---\n".join(errors)
+    not_run = [k for k, p in enumerate(_prompts(driver)) if not executed(p)]
+    assert not not_run, f"code cells {not_run} of {name} did not run"
+
+
+def error_outputs(driver) -> list:
+    """Texts of the error outputs shown in the page (tracebacks)."""
+    from selenium.webdriver.common.by import By
+
+    shown = panel(driver).find_elements(By.CSS_SELECTOR, '.jp-OutputArea-output[data-mime-type="application/vnd.jupyter.stderr"]')
+    texts = [o.get_attribute("textContent") for o in shown]
+    return [t[:1500] for t in texts if "Traceback (most recent call last)" in t]
+
+
+def save_and_read(driver, clone: Path, name: str):
+    """Save the notebook through the File menu and read what JupyterLab wrote."""
+    from selenium.webdriver.common.by import By
+
+    path = clone / "notebooks" / f"{name}.ipynb"
+    before = path.stat().st_mtime_ns
+    choose(driver, "File", "Save Notebook", name)
+    _wait(lambda: path.stat().st_mtime_ns != before, 60, f"{name} to be saved", driver, name)
+    return nbformat.read(str(path), as_version=4)
+
+
+def saved_errors(nb) -> list:
+    return [f"cell {k}: {o.get('ename')}: {o.get('evalue')}" for k, c in enumerate(nb.cells) if c.cell_type == "code"
+            for o in c.outputs if o.output_type == "error"]
+
+
+def element_pixels(element) -> np.ndarray:
+    """What the browser shows of an element, as an RGB array."""
+    import cv2
+
+    data = np.frombuffer(element.screenshot_as_png, np.uint8)
+    return cv2.imdecode(data, cv2.IMREAD_COLOR).astype(np.int16)
+
+
+# -------------------------------------------------------------------- the tests
+def test_figure_notebook_runs_all_cells_in_jupyterlab(browser, lab, clone):
+    """01: Run All from notebooks/, as a person would; figures shown, none of its cells fails."""
+    from selenium.webdriver.common.by import By
+
+    name = "01_imaging_system"
+    open_and_run_all(browser, lab, name)
+    figures = panel(browser).find_elements(By.CSS_SELECTOR, ".jp-OutputArea-output img")
+    assert len(figures) >= 4, f"expected the 4 figures of {name}, found {len(figures)} images"
+    assert all(int(img.get_attribute("naturalWidth") or 0) > 100 for img in figures)
+    assert saved_errors(save_and_read(browser, clone, name)) == []
+    # its results went into the copy's results folder, resolved from the repository root
+    metrics = json.loads((clone / "results" / name / "metrics.json").read_text())
+    assert metrics["left_centre_hidden_from_right"] is True
+    assert not (clone / "notebooks" / "results").exists()
+
+
+def _slider(driver, label: str):
+    from selenium.webdriver.common.by import By
+
+    for slider in panel(driver).find_elements(By.CSS_SELECTOR, ".widget-slider"):
+        labels = slider.find_elements(By.CSS_SELECTOR, ".widget-label")
+        if labels and labels[0].text.strip() == label:
+            return slider
+    pytest.fail(f"no slider labelled {label!r} in the explorer")
+
+
+def _button(driver, text: str):
+    from selenium.webdriver.common.by import By
+
+    found = [b for b in panel(driver).find_elements(By.CSS_SELECTOR, "button.jupyter-button") if b.text.strip() == text]
+    assert found, f"no button {text!r} in the explorer"
+    return found[0]
+
+
+def test_explore_notebook_widgets_live_in_jupyterlab(browser, lab, clone):
+    """00: Run All, then a slider and a button as a person uses them."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    name = "00_explore"
+    open_and_run_all(browser, lab, name)
+    assert saved_errors(save_and_read(browser, clone, name)) == []
+    # the explorer's tree: its nine motor sliders and the sweep range, the two live images
+    assert len(panel(browser).find_elements(By.CSS_SELECTOR, ".jupyter-widgets")) >= 30
+    assert len(panel(browser).find_elements(By.CSS_SELECTOR, ".widget-slider")) >= 10
+    images = panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
+    live = [img for img in images if img.get_attribute("naturalWidth") == "512"]
+    assert len(live) >= 2, "the left and right live images (512 x 512) are not shown"
+    left = live[0]
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", left)
+    before, src_before = element_pixels(left), left.get_attribute("src")
+
+    # pan 5 deg: type the value into the slider's readout, as a person can
+    readout = _slider(browser, "pan (deg)").find_element(By.CSS_SELECTOR, ".widget-readout")
+    readout.click()
+    readout.send_keys(Keys.CONTROL, "a")
+    readout.send_keys("5", Keys.ENTER)
+    _wait(lambda: left.get_attribute("src") != src_before, 120, "a new left image", browser, name)
+    time.sleep(0.5)
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", left)
+    after = element_pixels(left)
+    browser.save_screenshot(str(ARTIFACTS / f"{name}-pan-5deg.png"))
+    # a 5 deg pan moves the scene by about 120 px: far more change than the read noise of a regrab
+    assert before.shape == after.shape
+    assert np.abs(after - before).mean() > 8.0
+    status = panel(browser).find_elements(By.XPATH, ".//*[contains(text(), 'pan 5.000 deg')]")
+    assert status, "the status line does not show the commanded pan"
+
+    # the focus sweep button draws the criterion against focus step
+    sweep_image = [img for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
+                   if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")]
+    old_sweep = [img.get_attribute("src") for img in sweep_image]
+    button = _button(browser, "focus sweep")
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", button)
+    button.click()
+
+    def new_plot():
+        html = panel(browser).find_elements(By.XPATH, ".//*[contains(text(), 'windows grabbed')]")
+        srcs = [img.get_attribute("src") for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
+                if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")]
+        return html and any(s not in old_sweep for s in srcs)
+
+    _wait(new_plot, 240, "the focus sweep's plot", browser, name)
+    plot = [img for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
+            if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")
+            and img.get_attribute("src") not in old_sweep][0]
+    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", plot)
+    browser.save_screenshot(str(ARTIFACTS / f"{name}-focus-sweep.png"))
+    pixels = element_pixels(plot)
+    assert pixels.shape[0] > 100 and pixels.shape[1] > 200
+    assert pixels.std() > 10, "the sweep image is blank"
+    assert "peak at step" in panel(browser).find_element(By.XPATH, ".//*[contains(text(), 'peak at step')]").text
+    assert error_outputs(browser) == []
+    messages = panel(browser).find_elements(By.XPATH, ".//*[contains(@class, 'widget-output')]//*[contains(text(), 'failed:') or contains(text(), 'refused:')]")
+    assert not messages, f"the explorer reported: {[m.text for m in messages]}"
