@@ -295,10 +295,67 @@ def _button(driver, text: str):
     return found[0]
 
 
+def _plots(driver) -> list:
+    """The explorer's image widgets other than the two 512 x 512 live images (the plots)."""
+    from selenium.webdriver.common.by import By
+
+    return [img for img in panel(driver).find_elements(By.CSS_SELECTOR, ".widget-image")
+            if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")]
+
+
+def _show(driver, element) -> None:
+    driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", element)
+
+
+def pan_by_typing(driver, name: str, left, degrees: float) -> None:
+    """Type a pan into the slider's readout (as a person can) and check the left image changed."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    _show(driver, left)
+    before, src_before = element_pixels(left), left.get_attribute("src")
+    readout = _slider(driver, "pan (deg)").find_element(By.CSS_SELECTOR, ".widget-readout")
+    readout.click()
+    readout.send_keys(Keys.CONTROL, "a")
+    readout.send_keys(f"{degrees:g}", Keys.ENTER)
+    _wait(lambda: left.get_attribute("src") != src_before, 120, "a new left image", driver, name)
+    time.sleep(0.5)   # let the browser draw it
+    _show(driver, left)
+    after = element_pixels(left)
+    driver.save_screenshot(str(ARTIFACTS / f"{name}-pan-{degrees:g}deg.png"))
+    # a 5 deg pan moves the scene by about 120 px: far more change than the read noise of a regrab
+    assert before.shape == after.shape
+    assert np.abs(after - before).mean() > 8.0
+    assert panel(driver).find_elements(By.XPATH, f".//*[contains(text(), 'pan {degrees:.3f} deg')]"), \
+        "the status line does not show the commanded pan"
+
+
+def sweep_by_clicking(driver, name: str) -> None:
+    """Click the focus sweep button and check that a new, non-blank plot of the criterion appears."""
+    from selenium.webdriver.common.by import By
+
+    old = {img.get_attribute("src") for img in _plots(driver)}
+    button = _button(driver, "focus sweep")
+    _show(driver, button)
+    button.click()
+
+    def new_plot():
+        done = panel(driver).find_elements(By.XPATH, ".//*[contains(text(), 'windows grabbed')]")
+        fresh = [img for img in _plots(driver) if img.get_attribute("src") not in old]
+        return done and fresh
+
+    plot = _wait(new_plot, 240, "the focus sweep's plot", driver, name)[0]
+    _show(driver, plot)
+    driver.save_screenshot(str(ARTIFACTS / f"{name}-focus-sweep.png"))
+    pixels = element_pixels(plot)
+    assert pixels.shape[0] > 100 and pixels.shape[1] > 200
+    assert pixels.std() > 10, "the sweep image is blank"
+    assert panel(driver).find_elements(By.XPATH, ".//*[contains(text(), 'peak at step')]")
+
+
 def test_explore_notebook_widgets_live_in_jupyterlab(browser, lab, clone):
     """00: Run All, then a slider and a button as a person uses them."""
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.common.keys import Keys
 
     name = "00_explore"
     open_and_run_all(browser, lab, name)
@@ -306,53 +363,12 @@ def test_explore_notebook_widgets_live_in_jupyterlab(browser, lab, clone):
     # the explorer's tree: its nine motor sliders and the sweep range, the two live images
     assert len(panel(browser).find_elements(By.CSS_SELECTOR, ".jupyter-widgets")) >= 30
     assert len(panel(browser).find_elements(By.CSS_SELECTOR, ".widget-slider")) >= 10
-    images = panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
-    live = [img for img in images if img.get_attribute("naturalWidth") == "512"]
+    live = [img for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
+            if img.get_attribute("naturalWidth") == "512"]
     assert len(live) >= 2, "the left and right live images (512 x 512) are not shown"
-    left = live[0]
-    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", left)
-    before, src_before = element_pixels(left), left.get_attribute("src")
-
-    # pan 5 deg: type the value into the slider's readout, as a person can
-    readout = _slider(browser, "pan (deg)").find_element(By.CSS_SELECTOR, ".widget-readout")
-    readout.click()
-    readout.send_keys(Keys.CONTROL, "a")
-    readout.send_keys("5", Keys.ENTER)
-    _wait(lambda: left.get_attribute("src") != src_before, 120, "a new left image", browser, name)
-    time.sleep(0.5)
-    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", left)
-    after = element_pixels(left)
-    browser.save_screenshot(str(ARTIFACTS / f"{name}-pan-5deg.png"))
-    # a 5 deg pan moves the scene by about 120 px: far more change than the read noise of a regrab
-    assert before.shape == after.shape
-    assert np.abs(after - before).mean() > 8.0
-    status = panel(browser).find_elements(By.XPATH, ".//*[contains(text(), 'pan 5.000 deg')]")
-    assert status, "the status line does not show the commanded pan"
-
-    # the focus sweep button draws the criterion against focus step
-    sweep_image = [img for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
-                   if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")]
-    old_sweep = [img.get_attribute("src") for img in sweep_image]
-    button = _button(browser, "focus sweep")
-    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", button)
-    button.click()
-
-    def new_plot():
-        html = panel(browser).find_elements(By.XPATH, ".//*[contains(text(), 'windows grabbed')]")
-        srcs = [img.get_attribute("src") for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
-                if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")]
-        return html and any(s not in old_sweep for s in srcs)
-
-    _wait(new_plot, 240, "the focus sweep's plot", browser, name)
-    plot = [img for img in panel(browser).find_elements(By.CSS_SELECTOR, ".widget-image")
-            if (img.get_attribute("naturalWidth") or "0") not in ("0", "512")
-            and img.get_attribute("src") not in old_sweep][0]
-    browser.execute_script("arguments[0].scrollIntoView({block: 'center'});", plot)
-    browser.save_screenshot(str(ARTIFACTS / f"{name}-focus-sweep.png"))
-    pixels = element_pixels(plot)
-    assert pixels.shape[0] > 100 and pixels.shape[1] > 200
-    assert pixels.std() > 10, "the sweep image is blank"
-    assert "peak at step" in panel(browser).find_element(By.XPATH, ".//*[contains(text(), 'peak at step')]").text
+    pan_by_typing(browser, name, live[0], 5.0)
+    sweep_by_clicking(browser, name)
     assert error_outputs(browser) == []
-    messages = panel(browser).find_elements(By.XPATH, ".//*[contains(@class, 'widget-output')]//*[contains(text(), 'failed:') or contains(text(), 'refused:')]")
-    assert not messages, f"the explorer reported: {[m.text for m in messages]}"
+    refused = panel(browser).find_elements(By.XPATH, ".//*[contains(@class, 'widget-output')]"
+                                                     "//*[contains(text(), 'failed:') or contains(text(), 'refused:')]")
+    assert not refused, f"the explorer reported: {[m.text for m in refused]}"

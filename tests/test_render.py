@@ -403,6 +403,25 @@ def test_same_seed_same_bytes_different_seed_different_noise(lab_scene):
     assert abs(repeat.mean()) < 0.1 and repeat.std() > 1.0
 
 
+def test_a_pair_is_two_grabs_bit_for_bit(lab_scene):
+    """grab_pair renders both cameras at once, with exactly the bytes and counts of two grabs."""
+    paired, single = VirtualHead(lab_scene, seed=9), VirtualHead(lab_scene, seed=9)
+    for commands, window in ((dict(pan=0.03), None), (dict(focus_left=420), None),
+                             (dict(zoom=TELE, f_number=2.8, focus=470), centre_window(96))):
+        for world in (paired, single):
+            world.device.move(**commands)
+        left, right = paired.device.grab_pair(window)
+        assert left.tobytes() == single.device.grab("left", window).tobytes()
+        assert right.tobytes() == single.device.grab("right", window).tobytes()
+        assert left.shape == right.shape == ((512, 512) if window is None else (96, 96))
+    assert paired.device.frames_grabbed == single.device.frames_grabbed == 6
+    assert paired.device.pixels_grabbed == single.device.pixels_grabbed
+    # and the next grab's noise continues from the same count
+    assert paired.device.grab("left").tobytes() == single.device.grab("left").tobytes()
+    with pytest.raises(ValueError):
+        paired.device.grab_pair((500, 500, 48, 48))
+
+
 @pytest.mark.parametrize("sigma", [1.0, 4.0])
 def test_noise_std_matches_noise_sigma_on_a_flat_region(sigma):
     world = VirtualHead(frontal_plane(2.5, contrast=0.0), seed=8, noise_sigma=sigma)

@@ -40,7 +40,9 @@ and the tests only.
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import cv2
@@ -49,7 +51,7 @@ from scipy.special import j1
 
 from vsrlib.common.validate import check_side
 from vsrlib.common import head as headmod
-from vsrlib.common.head import HeadState, camera2home
+from vsrlib.common.head import SIDES, HeadState, camera2home
 # the window helpers live with the sensor in optics; re-exported here for the world's users
 from vsrlib.common.optics import (FocusMotor, NOMINAL_FOCUS_MOTOR, PIXEL_PITCH_M, SENSOR_PX, Window,  # noqa: F401
                      blur_diameter_px, centre_window, check_window, focal_length_px, full_frame,
@@ -244,6 +246,83 @@ def _blur_level(colour: np.ndarray, mask: np.ndarray, c: float, origin: tuple[in
     return out[0], out[1]
 
 
+_LEVEL_BITS = 6
+"""Bits of a pixel's lower kernel level in its sort key (levels run 0..23 below MAX_BLUR_PX)."""
+_ORDER_OFFSET = 32
+"""Added to the occlusion order (-12..11 below MAX_BLUR_PX) to make it a small positive rank."""
+_MISS_RANK = 63
+"""Rank of "no surface": composited last."""
+
+
+def _layer_keys(pos: np.ndarray, depth: np.ndarray, u_focus: float):
+    """Per pixel: lower kernel level ``k0`` and a sort key (int16) = occlusion order, then level.
+
+    Front-to-back order: near side, most blurred (nearest) first; then far side, least
+    blurred first; misses (no surface) last. Small integer keys let numpy's stable sort
+    run as a radix sort.
+    """
+    k0 = np.floor(pos).astype(np.int64)
+    occ = np.floor(pos / _OCCLUSION_LEVELS).astype(np.int64)
+    order = np.where(depth >= u_focus, occ, -occ - 1)
+    ranks = np.where(np.isfinite(depth), order + _ORDER_OFFSET, _MISS_RANK)
+    return k0, ((ranks << _LEVEL_BITS) + k0).astype(np.int16)
+
+
+def _level_mask(shape, ly, lx, w_hi, level: int, bounds):
+    """The weights a layer's pixels give kernel ``level``, as an array of the layer's box.
+
+    A pixel at lower level k gives 1 - w_hi to level k and w_hi to level k + 1; with
+    the layer's pixels sorted by k, both groups are slices (``bounds``: level -> slice).
+    Returns None when no weight exceeds 1e-9.
+    """
+    mask = None
+    for k, weight in ((level, None), (level - 1, "hi")):
+        sl = bounds.get(k)
+        if sl is None:
+            continue
+        w = w_hi[sl] if weight == "hi" else 1.0 - w_hi[sl]
+        use = w > 1e-9
+        if not use.any():
+            continue
+        if mask is None:
+            mask = np.zeros(shape)
+        mask[ly[sl][use], lx[sl][use]] = w[use]
+    return mask
+
+
+def _composite_layer(idx, k_layer, w_layer, rad64, trans, acc, origin):
+    """Blur one occlusion layer's pixels (flat indices ``idx``) and composite it behind what
+    is already in ``acc`` = (colour, coverage); ``trans`` is what still shows through."""
+    H, W = rad64.shape
+    k_lo, k_hi = int(k_layer[0]), int(k_layer[-1]) + 1
+    rad_max = _reach(float(min(_level(k_hi), MAX_BLUR_PX)))
+    rr, cc = np.divmod(idx, W)
+    y0, y1 = max(int(rr.min()) - rad_max, 0), min(int(rr.max()) + rad_max + 1, H)
+    x0, x1 = max(int(cc.min()) - rad_max, 0), min(int(cc.max()) + rad_max + 1, W)
+    ly, lx = rr - y0, cc - x0
+    box = (slice(y0, y1), slice(x0, x1))
+    shape = (y1 - y0, x1 - x0)
+    rad_box = rad64[box]
+    levels, first = np.unique(k_layer, return_index=True)
+    last = np.append(first[1:], k_layer.size)
+    bounds = {int(k): slice(int(a), int(b)) for k, a, b in zip(levels, first, last)}
+    layer_c = np.zeros(shape)
+    layer_a = np.zeros(shape)
+    for level in range(k_lo, k_hi + 1):
+        mask = _level_mask(shape, ly, lx, w_layer, level, bounds)
+        if mask is None:
+            continue
+        colour, mask = _blur_level(mask * rad_box, mask, float(min(_level(level), MAX_BLUR_PX)),
+                                   (origin[0] + y0, origin[1] + x0))
+        layer_c += colour
+        layer_a += mask
+    alpha = np.clip(layer_a, 0.0, 1.0)
+    t = trans[box]
+    acc[0][box] += t * layer_c
+    acc[1][box] += t * alpha
+    trans[box] = t * (1.0 - alpha)
+
+
 def _defocus(radiance: np.ndarray, depth: np.ndarray, blur: np.ndarray, u_focus: float,
              origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Layered thin-lens defocus of a region (float64 result, same shape).
@@ -260,56 +339,22 @@ def _defocus(radiance: np.ndarray, depth: np.ndarray, blur: np.ndarray, u_focus:
     """
     H, W = radiance.shape
     pos = _level_position(blur)
-    k0 = np.floor(pos).astype(np.int64)
+    k0, keys = _layer_keys(pos, depth, u_focus)
     c_lo, c_hi = _level(k0), _level(k0 + 1)
     w_hi = np.clip((blur ** 2 - c_lo ** 2) / (c_hi ** 2 - c_lo ** 2), 0.0, 1.0)
-    occ = np.floor(pos / _OCCLUSION_LEVELS).astype(np.int64)
-    far = depth >= u_focus
-    # front-to-back order: near side, most blurred (nearest) first; then far side,
-    # least blurred first; misses (no surface) last
-    order = np.where(far, occ, -occ - 1)
-    order[~np.isfinite(depth)] = 1 << 30
-    flat = order.ravel()
-    sort = np.argsort(flat, kind="stable")
-    keys, starts = np.unique(flat[sort], return_index=True)
-    ends = np.append(starts[1:], flat.size)
-    acc_c = np.zeros((H, W))
-    acc_a = np.zeros((H, W))
+    # one stable sort groups the pixels by layer and, inside a layer, by level
+    sort = np.argsort(keys.ravel(), kind="stable")
+    layer_of = keys.ravel()[sort] >> _LEVEL_BITS
+    starts = np.flatnonzero(np.diff(layer_of)) + 1
+    bounds = zip(np.concatenate(([0], starts)), np.append(starts, sort.size))
+    acc = (np.zeros((H, W)), np.zeros((H, W)))
     trans = np.ones((H, W))
     rad64 = radiance.astype(np.float64)
-    k0f, whf = k0.ravel(), w_hi.ravel()
-    for s0, s1 in zip(starts, ends):
-        idx = sort[s0:s1]
-        kk, wh = k0f[idx], whf[idx]
-        k_lo, k_hi = int(kk.min()), int(kk.max()) + 1
-        rad_max = _reach(float(min(_level(k_hi), MAX_BLUR_PX)))
-        rr, cc = np.divmod(idx, W)
-        y0, y1 = max(int(rr.min()) - rad_max, 0), min(int(rr.max()) + rad_max + 1, H)
-        x0, x1 = max(int(cc.min()) - rad_max, 0), min(int(cc.max()) + rad_max + 1, W)
-        ly, lx = rr - y0, cc - x0
-        box = (slice(y0, y1), slice(x0, x1))
-        shape = (y1 - y0, x1 - x0)
-        rad_box = rad64[box]
-        layer_c = np.zeros(shape)
-        layer_a = np.zeros(shape)
-        for level in range(k_lo, k_hi + 1):
-            wts = np.where(kk == level, 1.0 - wh, 0.0) + np.where(kk + 1 == level, wh, 0.0)
-            use = wts > 1e-9
-            if not use.any():
-                continue
-            mask = np.zeros(shape)
-            mask[ly[use], lx[use]] = wts[use]
-            colour, mask = _blur_level(mask * rad_box, mask, float(min(_level(level), MAX_BLUR_PX)),
-                                       (origin[0] + y0, origin[1] + x0))
-            layer_c += colour
-            layer_a += mask
-        alpha = np.clip(layer_a, 0.0, 1.0)
-        t = trans[box]
-        acc_c[box] += t * layer_c
-        acc_a[box] += t * alpha
-        trans[box] = t * (1.0 - alpha)
+    k_sorted, w_sorted = k0.ravel()[sort], w_hi.ravel()[sort]
+    for s0, s1 in bounds:
+        _composite_layer(sort[s0:s1], k_sorted[s0:s1], w_sorted[s0:s1], rad64, trans, acc, origin)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(acc_a > 1e-9, acc_c / acc_a, 0.0)
+        return np.where(acc[1] > 1e-9, acc[0] / acc[1], 0.0)
 
 
 # ---------------------------------------------------------------------------- noise
@@ -341,6 +386,21 @@ def pixel_noise(seed: int, camera: int, rows: np.ndarray, cols: np.ndarray) -> n
 
 
 # ------------------------------------------------------------------------ the world
+_PAIR_POOL: ThreadPoolExecutor | None = None
+_PAIR_POOL_LOCK = threading.Lock()
+
+
+def _pair_pool() -> ThreadPoolExecutor:
+    """Two threads that render the two cameras of a pair at once (numpy and OpenCV release
+    the GIL in their array work, so on a machine with free cores a pair takes about as long
+    as one frame)."""
+    global _PAIR_POOL
+    with _PAIR_POOL_LOCK:
+        if _PAIR_POOL is None:
+            _PAIR_POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="vsr-render")
+        return _PAIR_POOL
+
+
 class VirtualHead:
     """The world: a scene seen by the virtual stereo head.
 
@@ -376,21 +436,24 @@ class VirtualHead:
         self._noise_sigma = float(noise_sigma)
         self._focus_motor = focus_motor or _TRUE_FOCUS_MOTOR
         self._caches: OrderedDict = OrderedDict()
+        self._caches_lock = threading.Lock()   # the two cameras of a pair render in two threads
         self._grab_count = 0
-        self.device = HeadDevice(state or HeadState(), _grab_function(self))
+        grab, grab_pair = _grab_functions(self)
+        self.device = HeadDevice(state or HeadState(), grab, grab_pair)
         self.truth = GroundTruth(self)
 
     # the one place images are made
     def _pinhole(self, state: HeadState, side: str) -> _PinholeCache:
         key = state.key(side)
-        cache = self._caches.get(key)
-        if cache is None:
-            cache = _PinholeCache(self._scene, camera2home(state, side), state.zoom)
-            self._caches[key] = cache
-            while len(self._caches) > 6:
-                self._caches.popitem(last=False)
-        else:
-            self._caches.move_to_end(key)
+        with self._caches_lock:
+            cache = self._caches.get(key)
+            if cache is None:
+                cache = _PinholeCache(self._scene, camera2home(state, side), state.zoom)
+                self._caches[key] = cache
+                while len(self._caches) > 6:
+                    self._caches.popitem(last=False)
+            else:
+                self._caches.move_to_end(key)
         return cache
 
     def render(self, state: HeadState, side: str, window=None, *, noise_seed: int = 0,
@@ -447,22 +510,37 @@ class VirtualHead:
         out = _defocus(radiance, depth, c, u_focus, (r0 - margin, c0 - margin))
         return out[margin:margin + h, margin:margin + w]
 
-    def _grab_for_device(self, state: HeadState, side: str, window) -> np.ndarray:
+    def _next_noise_seed(self) -> int:
+        """The noise seed of the next grab: every grab has its own noise, reproducibly."""
         self._grab_count += 1
         with np.errstate(over="ignore"):
-            noise_seed = int(_splitmix(np.uint64(self._seed) * np.uint64(1_000_003) + np.uint64(self._grab_count)))
-        return self.render(state, side, window, noise_seed=noise_seed)
+            return int(_splitmix(np.uint64(self._seed) * np.uint64(1_000_003) + np.uint64(self._grab_count)))
+
+    def _grab_for_device(self, state: HeadState, side: str, window) -> np.ndarray:
+        return self.render(state, side, window, noise_seed=self._next_noise_seed())
+
+    def _grab_pair_for_device(self, state: HeadState, window) -> tuple[np.ndarray, np.ndarray]:
+        """Left then right, as two grabs (same noise seeds, same bytes), rendered at once."""
+        seeds = [self._next_noise_seed() for _ in SIDES]
+        futures = [_pair_pool().submit(self.render, state, side, window, noise_seed=seed)
+                   for side, seed in zip(SIDES, seeds)]
+        left, right = (f.result() for f in futures)
+        return left, right
 
 
-def _grab_function(world: VirtualHead):
-    """The device's way to grab: a plain function, so that no attribute of the device
-    is a bound method of the world (``device._grab.__self__`` would be the VirtualHead)."""
-    grab_for_device = world._grab_for_device
+def _grab_functions(world: VirtualHead):
+    """The device's ways to grab (one image, a pair): plain functions, so that no attribute
+    of the device is a bound method of the world (``device._grab.__self__`` would be the
+    VirtualHead)."""
+    grab_for_device, pair_for_device = world._grab_for_device, world._grab_pair_for_device
 
     def grab(state: HeadState, side: str, window) -> np.ndarray:
         return grab_for_device(state, side, window)
 
-    return grab
+    def grab_pair(state: HeadState, window) -> tuple[np.ndarray, np.ndarray]:
+        return pair_for_device(state, window)
+
+    return grab, grab_pair
 
 
 class HeadDevice:
@@ -478,9 +556,10 @@ class HeadDevice:
     nominal_focus_motor = NOMINAL_FOCUS_MOTOR
     sensor_px = SENSOR_PX
 
-    def __init__(self, state: HeadState, grab_fn):
+    def __init__(self, state: HeadState, grab_fn, grab_pair_fn=None):
         self._state = state
         self._grab_fn = grab_fn
+        self._grab_pair_fn = grab_pair_fn
         self.frames_grabbed = 0
         self.pixels_grabbed = 0
 
@@ -523,8 +602,15 @@ class HeadDevice:
         return img
 
     def grab_pair(self, window=None) -> tuple[np.ndarray, np.ndarray]:
-        """Grab (left, right) images of the same window."""
-        return self.grab("left", window), self.grab("right", window)
+        """Grab (left, right) images of the same window (exactly as ``grab("left")`` then
+        ``grab("right")``; the world may render the two at once)."""
+        if self._grab_pair_fn is None:
+            return self.grab("left", window), self.grab("right", window)
+        window = check_window(window)
+        left, right = self._grab_pair_fn(self._state, window)
+        self.frames_grabbed += 2
+        self.pixels_grabbed += left.size + right.size
+        return left, right
 
 
 class GroundTruth:
