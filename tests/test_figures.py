@@ -151,7 +151,7 @@ def test_motorcycle_table_colours_rows_by_their_prior_and_labels_the_values():
                           "density": [0.9, 0.88, 0.88], "seconds": [0.1, 0.2, 0.05]})
     table.attrs.update(image_shape=(500, 741), half_width=15)
     fig = stereo_figures.plot_motorcycle_table(table)
-    bad2_ax, density_ax, seconds_ax = fig.axes
+    bad2_ax, density_ax = fig.axes          # the timings are not drawn: a committed figure is run-independent
     np.testing.assert_allclose(bar_heights(bad2_ax), [0.18, 0.19, 0.183])
     np.testing.assert_allclose(bar_heights(density_ax), [0.9, 0.88, 0.88])
     colours = [matplotlib.colors.to_hex(p.get_facecolor()) for p in bad2_ax.patches]
