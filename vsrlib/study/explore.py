@@ -466,6 +466,20 @@ def _check_device(device):
     return device
 
 
+def _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode) -> None:
+    from vsrlib.observer.estimate.stereo import MODES
+
+    if not isinstance(calibration, LensCalibration):
+        raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
+                        f"got {type(calibration).__name__}")
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {sorted(CRITERIA)}, got {criterion!r}")
+    if isinstance(sweep_samples, bool) or not isinstance(sweep_samples, int) or not 3 <= sweep_samples <= 1001:
+        raise ValueError(f"sweep_samples must be an integer 3..1001, got {sweep_samples!r}")
+    if stereo_mode not in MODES:
+        raise ValueError(f"stereo_mode must be one of {MODES}, got {stereo_mode!r}")
+
+
 class ExploreHead:
     """The interactive head: a widget tree of controls, live images, focus and fixation.
 
@@ -520,18 +534,8 @@ class ExploreHead:
                  live: bool = True):
         import ipywidgets as widgets
 
-        from vsrlib.observer.estimate.stereo import MODES
-
         self.device = _check_device(device)
-        if not isinstance(calibration, LensCalibration):
-            raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
-                            f"got {type(calibration).__name__}")
-        if criterion not in CRITERIA:
-            raise ValueError(f"criterion must be one of {sorted(CRITERIA)}, got {criterion!r}")
-        if isinstance(sweep_samples, bool) or not isinstance(sweep_samples, int) or not 3 <= sweep_samples <= 1001:
-            raise ValueError(f"sweep_samples must be an integer 3..1001, got {sweep_samples!r}")
-        if stereo_mode not in MODES:
-            raise ValueError(f"stereo_mode must be one of {MODES}, got {stereo_mode!r}")
+        _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode)
         self.calibration = calibration
         self.stereo_mode = stereo_mode
         self.use_pyvista = bool(use_pyvista)
@@ -548,11 +552,18 @@ class ExploreHead:
         self.pyvista_note = ""
         self.errors: list = []
         self._syncing = False
-
-        # motor controls
-        self.controls = {}
         slider_layout = widgets.Layout(width="340px")
         style = {"description_width": "95px"}
+        self._build_motor_controls(widgets, slider_layout, style, live)
+        self._build_focus_widgets(widgets, slider_layout, style, criterion, sweep_samples)
+        self._build_fixation_widgets(widgets)
+        self.widget = self._layout(widgets)
+        self.refresh()
+
+    # ------------------------------------------------------------ the widget tree
+    def _build_motor_controls(self, widgets, slider_layout, style, live: bool) -> None:
+        """One slider per motor (:func:`control_specs`), the per-camera vergence switch and 'live images'."""
+        self.controls = {}
         for name, spec in control_specs().items():
             cls = widgets.IntSlider if spec.integer else widgets.FloatSlider
             kw = {} if spec.integer else {"readout_format": ".3f" if spec.unit == "deg" and spec.step < 0.01
@@ -567,15 +578,14 @@ class ExploreHead:
             slider.observe(partial(self._on_control_change, name), names="value")
         self.independent_vergence.observe(self._on_independent_change, names="value")
 
-        # images and the focus criterion
+    def _build_focus_widgets(self, widgets, slider_layout, style, criterion: str, sweep_samples: int) -> None:
+        """The live pair, the focus criterion of the centre window, the sweep and the autofocus."""
         self.images = {side: widgets.Image(format="png", width=300, height=300) for side in SIDES}
         self.criterion = widgets.Dropdown(options=sorted(CRITERIA), value=criterion, description="criterion",
                                           style={"description_width": "70px"}, layout=widgets.Layout(width="260px"))
         self.criterion.observe(lambda change: self._show_criteria(), names="value")
         self.criteria_html = widgets.HTML()
         self.status_html = widgets.HTML()
-
-        # focus sweep and autofocus
         self.sweep_range = widgets.IntRangeSlider(value=(0, headmod.FOCUS_STEPS), min=0, max=headmod.FOCUS_STEPS,
                                                   step=1, description="sweep steps", continuous_update=False,
                                                   layout=slider_layout, style=style)
@@ -589,7 +599,8 @@ class ExploreHead:
         self.sweep_button.on_click(self.on_sweep_clicked)
         self.autofocus_button.on_click(self.on_autofocus_clicked)
 
-        # fixation and the local surface
+    def _build_fixation_widgets(self, widgets) -> None:
+        """Fixation and the local surface, reset, grab, and the message area."""
         self.fixate_button = widgets.Button(description="fixate + local surface", button_style="primary",
                                             icon="eye", layout=widgets.Layout(width="210px"))
         self.reset_button = widgets.Button(description="reset head", icon="undo")
@@ -602,6 +613,8 @@ class ExploreHead:
         self.summary_html = widgets.HTML()
         self.messages = widgets.Output(layout=widgets.Layout(border="1px solid #ddd", min_height="24px"))
 
+    def _layout(self, widgets):
+        """The whole explorer as one VBox: motors beside the pair, then focus, then fixation."""
         c = self.controls
         motor_box = widgets.VBox([c["pan"], c["tilt"], c["vergence"], self.independent_vergence,
                                   c["vergence_left"], c["vergence_right"], c["zoom"], c["focus_left"],
@@ -610,7 +623,7 @@ class ExploreHead:
             widgets.HBox([widgets.VBox([widgets.HTML("<b>left</b>"), self.images["left"]]),
                           widgets.VBox([widgets.HTML("<b>right</b>"), self.images["right"]])]),
             widgets.HBox([self.criterion, self.criteria_html]), self.status_html])
-        self.widget = widgets.VBox([
+        return widgets.VBox([
             widgets.HTML("<h3>Virtual stereo head</h3>"),
             widgets.HBox([motor_box, image_box]),
             widgets.HBox([self.sweep_range, self.sweep_samples, self.sweep_button, self.autofocus_button]),
@@ -620,7 +633,6 @@ class ExploreHead:
             self.summary_html,
             widgets.HTML("<b>messages</b>"), self.messages,
         ])
-        self.refresh()
 
     # ------------------------------------------------------------ display
     def _repr_mimebundle_(self, **kwargs):
