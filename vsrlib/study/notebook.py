@@ -29,7 +29,8 @@ from pathlib import Path
 from vsrlib.common.files import output_dir
 from vsrlib.evaluate.fixation import calibrate_for_fixation
 from vsrlib.observer.cues.calibration import LensCalibration
-from vsrlib.observer.fixate.fixation import FixationRecord, fixate
+from vsrlib.observer.fixate.fixation import fixate
+from vsrlib.observer.fixate.record import FixationRecord
 from vsrlib.study.reproduce import REPO_ROOT
 
 __all__ = ["check_parameters", "resolve_path", "output_folder", "load_or_calibrate", "load_or_fixate"]
