@@ -58,3 +58,25 @@ def test_device_is_a_head_device_and_hides_the_world(lab_scene):
         assert not isinstance(getattr(value, "__self__", None), hidden), f"device.{name} is a bound method of the world"
     image = device.grab("left", (0, 0, 8, 8))
     assert image.dtype == np.uint8 and image.shape == (8, 8) and device.frames_grabbed == 1
+
+
+def _function_lengths(package: Path):
+    """(lines of code after the docstring, 'path:name') of every function in ``package``."""
+    import ast
+
+    for path in sorted(package.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                body = node.body
+                if isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
+                        and isinstance(body[0].value.value, str):
+                    if len(body) == 1:
+                        continue
+                    body = body[1:]
+                yield node.end_lineno - body[0].lineno + 1, f"{path.relative_to(package.parent)}:{node.name}"
+
+
+def test_functions_fit_on_a_screen():
+    """No function of vsrlib is over 60 lines of code (docstring excluded): a reader can hold it."""
+    long = sorted((n, name) for n, name in _function_lengths(REPO / "vsrlib") if n > 60)
+    assert not long, long
