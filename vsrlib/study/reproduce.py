@@ -921,7 +921,9 @@ def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Pat
         return lines + ["Not run yet (no `metrics.json`).", ""]
     executed = folder / f"{name}.ipynb"
     if executed.is_file():
-        lines += [f"Executed notebook: [{name}.ipynb]({name}/{name}.ipynb)", ""]
+        # the executed notebook is a record of the run, written by `make reproduce` but not
+        # committed (its outputs carry timings), so it is named, not linked
+        lines += [f"Executed notebook: `{name}/{name}.ipynb` (written by `make reproduce`, not committed)", ""]
         used = _parameters_used(executed)
         if used:
             lines += ["Parameters: " + ", ".join(f"`{k} = {v!r}`" for k, v in sorted(used.items())), ""]
