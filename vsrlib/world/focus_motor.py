@@ -23,20 +23,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsrlib.common.head import FOCUS_STEPS
-from vsrlib.common.optics import REFERENCE_FOCAL_LENGTH_M, FocusMotor, image_distance, in_focus_distance
+from vsrlib.common.optics import FocusMotor, image_distance
 from vsrlib.common.validate import check_number
 
 __all__ = ["BowedFocusMotor", "bowed"]
 
 
 @dataclass(frozen=True)
-class BowedFocusMotor:
+class BowedFocusMotor(FocusMotor):
     """Focus motor whose lens extension bows away from a straight line in the step.
 
     ``s = f + (f / f_ref)**2 * (offset_m + gain_m_per_step * (n + b(n)))`` with
     ``b(n) = 4 bow_steps (n / N) (1 - n / N)``, ``N`` = :data:`vsrlib.common.head.FOCUS_STEPS`:
     the effective step is off by ``bow_steps`` at mid-travel and exact at both ends.
-    Same interface as :class:`vsrlib.common.optics.FocusMotor`.
+    A :class:`vsrlib.common.optics.FocusMotor` whose extension and its inverse bow; the
+    sensor and in-focus distances follow from the extension as for the linear motor.
 
     Attributes
     ----------
@@ -50,10 +51,7 @@ class BowedFocusMotor:
         ``f_ref``, 105 mm.
     """
 
-    offset_m: float
-    gain_m_per_step: float
-    bow_steps: float
-    reference_focal_length_m: float = REFERENCE_FOCAL_LENGTH_M
+    bow_steps: float = 0.0
 
     def _scale(self, focal_length_m) -> float:
         return (float(focal_length_m) / self.reference_focal_length_m) ** 2
@@ -66,14 +64,6 @@ class BowedFocusMotor:
     def extension(self, step, focal_length_m):
         """Lens extension s - f (m) at motor ``step`` and focal length (m)."""
         return self._scale(focal_length_m) * (self.offset_m + self.gain_m_per_step * self.effective_step(step))
-
-    def sensor_distance(self, step, focal_length_m):
-        """Lens-to-sensor distance s (m) at motor ``step``."""
-        return float(focal_length_m) + self.extension(step, focal_length_m)
-
-    def in_focus_distance(self, step, focal_length_m):
-        """Object distance (m) in focus at ``step``; inf when focused past infinity."""
-        return in_focus_distance(self.sensor_distance(step, focal_length_m), focal_length_m)
 
     def step_for_distance(self, u, focal_length_m):
         """Real-valued motor step that brings distance ``u`` (m) into focus (the bow inverted)."""
