@@ -4,7 +4,8 @@ Commands are argparse subcommands, each added by its module's ``add_subparser``:
 
 * ``reproduce``: run the notebooks headless into ``results/`` and write the report
   (:mod:`vsrlib.study.reproduce`);
-* ``reconstruct``: the active reconstruction of Section 5 on a scene (:mod:`vsrlib.study.cli_reconstruct`).
+* ``reconstruct``: the active reconstruction of Section 5 on a scene (:mod:`vsrlib.study.cli_reconstruct`);
+* ``sweep``: a grid of tasks on dask.distributed into ``results/sweep/`` (:mod:`vsrlib.study.sweep`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 
 from vsrlib.study import cli_reconstruct
 from vsrlib.study import reproduce
+from vsrlib.study import sweep
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     reproduce.add_subparser(sub)
     cli_reconstruct.add_subparser(sub)
+    sweep.add_subparser(sub)
     return parser
 
 
