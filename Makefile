@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: reproduce test browser bench lab clean-venv
+.PHONY: reproduce test sweep browser bench lab clean-venv
 
 $(STAMP): environment.txt pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,13 @@ reproduce: $(STAMP)
 ## run the test suite (unit tests, quick-mode notebook tests, JupyterLab in headless Chromium)
 test: $(STAMP) browser
 	VSR_REQUIRE_BROWSER=1 $(PY) -m pytest
+
+## the study's sweep (scene x seed x noise x mode) on dask.distributed into results/sweep/<name>/;
+## resumable (finished tasks are skipped). SWEEP: the sweep file; SWEEP_ARGS: e.g. --scheduler tcp://host:8786
+SWEEP      ?= sweeps/gallery.toml
+SWEEP_ARGS ?=
+sweep: $(STAMP)
+	$(PY) -m vsrlib sweep $(SWEEP) $(SWEEP_ARGS)
 
 ## Debian's Chromium and its WebDriver for tests/test_lab_browser.py, installed when missing
 SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
