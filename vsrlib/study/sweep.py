@@ -79,11 +79,17 @@ def _serial(todo, payloads):
 
 
 def _dask_client(scheduler, workers):
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
         return Client(scheduler), None
     n = workers or os.cpu_count() or 1
+    # One task per core: OpenCV's own thread pool would only oversubscribe the cores (its
+    # results do not depend on it), and dask's aggressive malloc trimming makes every large
+    # array a fresh mmap (half the CPU time in the kernel here).
+    dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+                     "distributed.nanny.pre-spawn-environ.OPENCV_FOR_THREADS_NUM": 1})
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster), cluster
