@@ -17,6 +17,9 @@ rest and writes the tables (:mod:`vsrlib.study.sweep_store`) into ``results/swee
 * **Failures.** A task that raises is reported at once with its parameters and
   traceback, stored as failed, and the others go on; a rerun tries it again.
 * **Progress.** A tqdm bar: tasks done / total and the time left.
+* **Which code.** A task's identity is its parameters and the files it reads, not the code:
+  after changing what the observer computes, rerun with ``--fresh`` (or give the sweep a new
+  name). Each stored record carries ``code``, a hash of the vsrlib modules that computed it.
 
 Exit status: 0 when every task has its row, 1 when a task failed, 2 for a bad configuration.
 """
@@ -59,9 +62,12 @@ class SweepSummary:
                 + ("; INTERRUPTED: rerun the same command to resume" if self.interrupted else ""))
 
 
-def pending_tasks(config: SweepConfig, store: SweepStore, *, retry_failed: bool = True) -> list:
-    """``(task_id, task)`` of the tasks still to run: not in the store, or failed there (when retried)."""
-    done = store.load()
+def pending_tasks(config: SweepConfig, store: SweepStore, *, retry_failed: bool = True, fresh: bool = False) -> list:
+    """``(task_id, task)`` of the tasks still to run: not in the store, or failed there (when retried).
+
+    With ``fresh`` every task runs again (its new row replaces the stored one).
+    """
+    done = {} if fresh else store.load()
     return [(tid, task) for tid, task in zip(config.task_ids, config.tasks)
             if tid not in done or (retry_failed and done[tid]["status"] != "ok")]
 
@@ -117,7 +123,7 @@ def _report_failure(record: dict, log) -> None:
 
 
 def run_sweep(config: SweepConfig, *, serial: bool = False, scheduler: str | None = None, workers: int | None = None,
-              client=None, retry_failed: bool = True, progress: bool = True, on_record=None,
+              client=None, retry_failed: bool = True, fresh: bool = False, progress: bool = True, on_record=None,
               log=None) -> SweepSummary:
     """Run the configuration's unfinished tasks and write its tables.
 
@@ -134,6 +140,8 @@ def run_sweep(config: SweepConfig, *, serial: bool = False, scheduler: str | Non
         Use this client (and its cluster) as it is; the caller closes it.
     retry_failed : bool
         Run again the tasks the store holds as failed.
+    fresh : bool
+        Run every task again, finished or not (e.g. after the observer's code changed).
     on_record : callable, optional
         Called with each finished task's record, after it is stored.
     log : callable, optional
@@ -143,7 +151,7 @@ def run_sweep(config: SweepConfig, *, serial: bool = False, scheduler: str | Non
 
     log = log or (lambda text: print(text, file=sys.stderr, flush=True))
     store = SweepStore(config.out_dir)
-    todo = pending_tasks(config, store, retry_failed=retry_failed)
+    todo = pending_tasks(config, store, retry_failed=retry_failed, fresh=fresh)
     summary = SweepSummary(total=len(config.tasks), skipped=len(config.tasks) - len(todo))
     log(f"sweep {config.name!r}: {summary.total} tasks, {summary.skipped} finished before, {len(todo)} to run"
         + ("" if serial or not todo else f" on {scheduler or f'a LocalCluster of {workers or os.cpu_count()}'}"))
@@ -207,6 +215,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                    help="worker processes of the LocalCluster (default: one per core)")
     p.add_argument("--list", action="store_true", help="print the tasks and whether each is finished, then stop")
     p.add_argument("--no-retry-failed", action="store_true", help="skip the tasks stored as failed")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every task again, even the finished ones (e.g. after the code changed)")
     p.add_argument("--no-progress", action="store_true", help="do not show the progress bar")
     p.set_defaults(func=run)
     return p
@@ -231,7 +241,7 @@ def run(args) -> int:
     if args.list:
         return _list(config)
     summary = run_sweep(config, serial=args.serial, scheduler=args.scheduler, workers=args.workers,
-                        retry_failed=not args.no_retry_failed, progress=not args.no_progress)
+                        retry_failed=not args.no_retry_failed, fresh=args.fresh, progress=not args.no_progress)
     if summary.interrupted:
         return 130
     return 1 if summary.failed or summary.tables.get("missing") else 0

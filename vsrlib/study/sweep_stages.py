@@ -22,6 +22,7 @@ the same task gives the same row on any worker.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -32,7 +33,7 @@ import traceback
 
 import numpy as np
 
-__all__ = ["FOCUS_DISTANCES", "flatten", "run_task", "run_stage"]
+__all__ = ["FOCUS_DISTANCES", "code_version", "flatten", "run_task", "run_stage"]
 
 FOCUS_DISTANCES = {
     False: {"calibration_m": [1.5, 1.8, 2.1, 2.5, 3.0, 3.6, 4.5], "cells": 3,
@@ -165,6 +166,23 @@ def run_stage(task: dict, payload: dict) -> dict:
     return flatten(_STAGES[task["stage"]](task, payload))
 
 
+def code_version() -> str:
+    """A 12-hex-digit hash of the vsrlib modules this process has imported (path and source text).
+
+    Stored with each record as provenance: which code computed a row. Called after the
+    stage ran, it covers every module the row depended on.
+    """
+    import sys
+
+    digest = hashlib.sha256()
+    for name in sorted(n for n in sys.modules if n == "vsrlib" or n.startswith("vsrlib.")):
+        path = getattr(sys.modules[name], "__file__", None)
+        if path and path.endswith(".py") and os.path.isfile(path):
+            with open(path, "rb") as fh:
+                digest.update(name.encode() + b"\0" + fh.read() + b"\0")
+    return digest.hexdigest()[:12]
+
+
 def run_task(task_id: str, task: dict, payload: dict) -> dict:
     """Run one task anywhere (a dask worker or this process); never raises.
 
@@ -173,7 +191,7 @@ def run_task(task_id: str, task: dict, payload: dict) -> dict:
     dict
         ``task_id``, ``task``, ``status`` ('ok' or 'failed'), ``row`` (figures; empty when
         failed), ``error`` (the traceback text; '' when ok), ``seconds`` (wall time) and
-        ``worker`` (host:pid).
+        ``worker`` (host:pid) and ``code`` (:func:`code_version`).
     """
     t0 = time.perf_counter()
     try:
@@ -181,4 +199,5 @@ def run_task(task_id: str, task: dict, payload: dict) -> dict:
     except Exception:   # a task's failure is data for the report, not the sweep's end
         row, status, error = {}, "failed", traceback.format_exc()
     return {"task_id": task_id, "task": task, "status": status, "row": row, "error": error,
-            "seconds": round(time.perf_counter() - t0, 3), "worker": f"{socket.gethostname()}:{os.getpid()}"}
+            "seconds": round(time.perf_counter() - t0, 3), "worker": f"{socket.gethostname()}:{os.getpid()}",
+            "code": code_version()}
