@@ -21,6 +21,7 @@ import pytest
 
 from vsrlib import evaluate
 from vsrlib.common import head
+from vsrlib.study import report as rep
 from vsrlib.study import reproduce as rp
 from vsrlib.__main__ import main
 from vsrlib.world.render import VirtualHead
@@ -330,7 +331,7 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
         if not path.is_file():
             continue
         row = next(line for line in claims_part.splitlines() if f"| {claim.kind} | `{claim.metric}`" in line)
-        value, holds = rp.evaluate_claim(claim, json.loads(path.read_text()))
+        value, holds = rep.evaluate_claim(claim, json.loads(path.read_text()))
         assert holds is not None, f"claim not measured: {row}"
         assert ("| yes |" if holds else "| **no** |") in row, row
         if (claim.notebook, claim.metric) not in MAY_NOT_HOLD:

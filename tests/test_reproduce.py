@@ -15,6 +15,7 @@ import nbformat
 import pytest
 from papermill.cli import _resolve_type
 
+from vsrlib.study import report as rep
 from vsrlib.study import reproduce as rp
 from vsrlib.__main__ import main
 
@@ -135,25 +136,25 @@ def test_bad_config_is_refused_with_a_precise_message(tmp_path, snippet, message
 
 def test_evaluate_claim():
     claim = rp.Claim("s", "1", "nb", "a.b", "<=", 0.1)
-    assert rp.evaluate_claim(claim, {"a": {"b": 0.05}}) == (0.05, True)
-    assert rp.evaluate_claim(claim, {"a": {"b": 0.5}}) == (0.5, False)
-    assert rp.evaluate_claim(claim, {"a": {}}) == (None, None)
-    assert rp.evaluate_claim(claim, None) == (None, None)
-    assert rp.evaluate_claim(rp.Claim("s", "1", "nb", "x", "==", True), {"x": True}) == (True, True)
+    assert rep.evaluate_claim(claim, {"a": {"b": 0.05}}) == (0.05, True)
+    assert rep.evaluate_claim(claim, {"a": {"b": 0.5}}) == (0.5, False)
+    assert rep.evaluate_claim(claim, {"a": {}}) == (None, None)
+    assert rep.evaluate_claim(claim, None) == (None, None)
+    assert rep.evaluate_claim(rp.Claim("s", "1", "nb", "x", "==", True), {"x": True}) == (True, True)
 
 
 def test_an_accuracy_claim_fails_when_it_keeps_too_little():
     """The error alone would pass; keeping less than the floor fails the claim, whatever the error."""
     claim = rp.Claim("s", "1", "nb", "err", "<=", 0.01, kind="accuracy", coverage_metric="kept",
                      coverage_min=0.2, quick={"coverage_min": 0.1})
-    assert rp.evaluate_claim(claim, {"err": 0.005, "kept": 0.25}) == (0.005, True)
-    assert rp.evaluate_claim(claim, {"err": 0.001, "kept": 0.15}) == (0.001, False)     # better error, too little
-    assert rp.evaluate_claim(claim, {"err": 0.02, "kept": 0.9}) == (0.02, False)
-    assert rp.evaluate_claim(claim, {"err": 0.005}) == (0.005, None)                    # coverage not measured
+    assert rep.evaluate_claim(claim, {"err": 0.005, "kept": 0.25}) == (0.005, True)
+    assert rep.evaluate_claim(claim, {"err": 0.001, "kept": 0.15}) == (0.001, False)     # better error, too little
+    assert rep.evaluate_claim(claim, {"err": 0.02, "kept": 0.9}) == (0.02, False)
+    assert rep.evaluate_claim(claim, {"err": 0.005}) == (0.005, None)                    # coverage not measured
     # a quick run (fewer fixations) is held to its own floor, and says so
-    assert rp.evaluate_claim(claim, {"err": 0.005, "kept": 0.15, "quick": True}) == (0.005, True)
-    assert rp.claim_criterion(claim, {"quick": True}) == (0.01, 0.1, True)
-    assert rp.claim_criterion(claim, {"quick": False}) == (0.01, 0.2, False)
+    assert rep.evaluate_claim(claim, {"err": 0.005, "kept": 0.15, "quick": True}) == (0.005, True)
+    assert rep.claim_criterion(claim, {"quick": True}) == (0.01, 0.1, True)
+    assert rep.claim_criterion(claim, {"quick": False}) == (0.01, 0.2, False)
 
 
 def test_report_separates_facts_from_measured_claims_and_shows_coverage(tmp_path):
@@ -184,7 +185,7 @@ threshold = true
     results = tmp_path / "results"
     (results / "producer").mkdir(parents=True)
     (results / "producer" / "metrics.json").write_text(json.dumps({"value": 21, "ok": True, "kept": 0.3}))
-    report = rp.write_report(config, results).read_text()
+    report = rep.write_report(config, results).read_text()
     claims, facts = report.split("## Set-up facts (1; not claims)")
     assert "## Measured claims (2: 0 hold, 1 do not, 1 not decided)" in claims
     assert ("| 2 | The value is accurate. | accuracy | `value` = 21 | what was kept; `kept` = 0.3 | "
@@ -194,7 +195,7 @@ threshold = true
             "the producer notebook |") in facts.split("## Notebooks")[0]
     (results / "producer" / "metrics.json").write_text(json.dumps({"value": 21, "ok": False, "kept": 0.3,
                                                                    "quick": True}))
-    report = rp.write_report(config, results).read_text()
+    report = rep.write_report(config, results).read_text()
     assert "<= 30, coverage >= 0.2 (quick run) | yes |" in report
     assert "(== true: **not as described**)" in report
 
