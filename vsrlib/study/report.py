@@ -8,6 +8,10 @@ reproduction config (:func:`vsrlib.study.reproduce.load_config`) and each notebo
 * the measured claims, each checked by :func:`evaluate_claim` (its threshold and, for a
   claim with a coverage, the floor on the fraction it was measured over; a quick run
   uses the claim's quick criterion, :func:`claim_criterion`);
+* beside each claim with a sweep selector, on how many seeds of the lab scene its
+  criterion holds in the sweep's table (:func:`sweep_claim_counts`), and a second table
+  with the claims that make sense on any scene, per scene and mode of the sweep
+  (:func:`gallery_claim_counts`); when the table is missing the report says so;
 * the set-up facts, in their own table (true by construction, not evidence);
 * per notebook, its parameters, figures and every metric.
 
@@ -19,21 +23,24 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TYPE_CHECKING
 
 from vsrlib.common.files import atomic_write_text
+from vsrlib.evaluate import sweep_summary
+from vsrlib.evaluate.sweep_summary import COMPARISONS
 
 if TYPE_CHECKING:   # the config's classes, for annotations only (reproduce imports this module)
     from vsrlib.study.reproduce import Claim, Config, Fact, NotebookSpec
 
-COMPARISONS = {
-    "==": lambda a, b: a == b, "!=": lambda a, b: a != b,
-    "<=": lambda a, b: a <= b, "<": lambda a, b: a < b,
-    ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
-}
-"""The comparisons a claim or a fact may use (``comparison`` in the config)."""
+__all__ = ["COMPARISONS", "FIXATIONS_CLAIM", "claim_criterion", "evaluate_claim", "load_sweep",
+           "sweep_claim_counts", "gallery_claim_counts", "gallery_limits", "write_report"]
 
-__all__ = ["COMPARISONS", "claim_criterion", "evaluate_claim", "write_report"]
+FIXATIONS_CLAIM = SimpleNamespace(
+    statement="every fixation of the run succeeded", metric="all_fixations_succeeded", comparison="==",
+    threshold=True, coverage_min=None, quick={},
+    sweep={"stage": "reconstruct", "column": "all_fixations_succeeded", "gallery_modes": ["paper", "full_grid"]})
+"""The any-scene check that is not a claim of the config: ``successful_fixations == fixations``."""
 
 
 def _lookup(metrics: dict, key: str):
@@ -150,8 +157,8 @@ def _figure_link(results: Path, notebook: str, figure: str) -> str:
     return f"[{figure}]({notebook}/{figure})" if (results / notebook / figure).is_file() else f"{figure} (missing)"
 
 
-def _claim_row(claim: Claim, metrics: dict | None, results: Path) -> tuple[str, bool | None]:
-    """One markdown row of the claims table, and whether the claim holds."""
+def _claim_row(claim: Claim, metrics: dict | None, results: Path, swept: str) -> tuple[str, bool | None]:
+    """One markdown row of the claims table, and whether the claim holds (``swept``: its k of N cell)."""
     value, holds = evaluate_claim(claim, metrics)
     status = {True: "yes", False: "**no**", None: "not measured"}[holds]
     if holds is None and value is not None:
@@ -165,7 +172,7 @@ def _claim_row(claim: Claim, metrics: dict | None, results: Path) -> tuple[str, 
         criterion += f", coverage >= {_fmt(floor)}"
     if quick:
         criterion += " (quick run)"
-    cells = (claim.section, claim.statement, claim.kind, measured, over, criterion, status,
+    cells = (claim.section, claim.statement, claim.kind, measured, over, criterion, status, swept,
              _figure_link(results, claim.notebook, claim.figure))
     return "| " + " | ".join(_cell(x) for x in cells) + " |", holds
 
@@ -182,8 +189,8 @@ def _fact_row(fact: Fact, metrics: dict | None, results: Path) -> str:
     return "| " + " | ".join(_cell(x) for x in cells) + " |"
 
 
-def _claims_section(config: Config, metrics: dict, results: Path) -> list:
-    rows = [_claim_row(c, metrics.get(c.notebook), results) for c in config.claims]
+def _claims_section(config: Config, metrics: dict, results: Path, counts: list) -> list:
+    rows = [_claim_row(c, metrics.get(c.notebook), results, cell) for c, cell in zip(config.claims, counts)]
     held = sum(1 for _, holds in rows if holds)
     failed = sum(1 for _, holds in rows if holds is False)
     lines = [
@@ -192,10 +199,13 @@ def _claims_section(config: Config, metrics: dict, results: Path) -> list:
         "Each claim is checked against ground truth by evaluation code (`vsrlib.evaluate`), never by the "
         "observer's own flags. An accuracy claim names the fraction it was measured over and holds only "
         "when that fraction meets its floor too. A quick run (the tests' mode) is checked against the "
-        "claim's quick criterion where it has one.",
+        "claim's quick criterion where it has one. \"holds in k of N\" counts the seeds of the lab scene in "
+        "the sweep's table on which the same criterion holds (the single run above is seed "
+        f"{config.sweep.reference_seed if config.sweep else 0}).",
         "",
-        "| paper (section) | statement | kind | measured | measured over | criterion | holds | figure |",
-        "|---|---|---|---|---|---|---|---|",
+        "| paper (section) | statement | kind | measured | measured over | criterion | holds | "
+        "holds in k of N (lab seeds) | figure |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [row for row, _ in rows]
     return lines + [""]
@@ -215,6 +225,196 @@ def _facts_section(config: Config, metrics: dict, results: Path) -> list:
     ]
     lines += [_fact_row(f, metrics.get(f.notebook), results) for f in config.facts]
     return lines + [""]
+
+
+# -------------------------------------------------------------- the sweep's counts
+def load_sweep(config: Config):
+    """(table, failures, why missing) of the config's sweep; the frames are None when it is missing.
+
+    The reason is ``"no [sweep] table in <config>"`` or ``"no sweep table: run make sweep
+    (<path> is missing)"``.
+    """
+    if config.sweep is None:
+        return None, None, f"no [sweep] table in {config.source.name}"
+    path = config.sweep.table
+    if not path.is_file():
+        return None, None, f"no sweep table: run `make sweep` ({_display_path(path)} is missing)"
+    return sweep_summary.read_sweep_table(path), sweep_summary.read_sweep_failures(path), ""
+
+
+def _display_path(path: Path) -> str:
+    from vsrlib.study.reproduce import REPO_ROOT
+
+    path = Path(path)
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
+
+
+def _count(claim, table, failures, spec, *, scene=None, mode=None, quick=False):
+    """A claim's KOfN on the sweep, or the text of why it cannot be counted."""
+    try:
+        return sweep_summary.claim_k_of_n(claim, table, failures=failures, scene=scene or spec.scene, mode=mode,
+                                          noise_sigma=spec.noise_sigma, quick=quick,
+                                          reference_seed=spec.reference_seed)
+    except ValueError as e:
+        return f"undecidable: {e}"
+
+
+def _lab_counts(config: Config, table, failures, quick=False) -> list:
+    """Per claim: a KOfN, or the text of the report's cell (not swept, no table)."""
+    out = []
+    for claim in config.claims:
+        if not claim.sweep:
+            out.append("not swept" + (f": {claim.not_swept}" if claim.not_swept else ""))
+        elif table is None:
+            out.append("no sweep table" if config.sweep is not None else "no [sweep] in the config")
+        else:
+            out.append(_count(claim, table, failures, config.sweep, quick=quick))
+    return out
+
+
+def _count_cell(count, *, with_values: bool = False) -> str:
+    """``17 of 20`` with what failed where; ``**7 of 20: holds for seed 0, not for most seeds**``."""
+    if isinstance(count, str):
+        return count
+    if count.n == 0:
+        return "no rows in the sweep yet"
+    text = count.describe()
+    notes = [f"{len(seeds)} {what}" for seeds, what in ((count.below_floor, "below the coverage floor"),
+                                                        (count.missing, "without the figure"),
+                                                        (count.failed_tasks, "failed task(s)")) if seeds]
+    if notes:
+        text += f" ({', '.join(notes)})"
+    if with_values and count.median is not None:
+        text += f"; median {_fmt(count.median)}, worst {_fmt(count.worst)} (seed {count.worst_seed})"
+    if count.holds_for_reference_only:
+        text = f"**{text}: holds for seed {count.reference_seed}, not for most seeds**"
+    return text
+
+
+def sweep_claim_counts(config: Config, table, failures=None, *, quick: bool | None = False):
+    """The claims counted on the lab scene's seeds: one row per claim of the config.
+
+    ``quick`` selects the sweep's rows as :func:`vsrlib.evaluate.sweep_summary.claim_k_of_n`
+    does (the report counts the full rows).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``section``, ``notebook``, ``metric``, ``column`` (the sweep's), ``k``, ``n``,
+        ``holds_for_seed_0`` (the reference seed), ``median``, ``worst``, ``worst_seed``
+        and ``note`` (why not counted, or what failed where).
+    """
+    import pandas as pd
+
+    records = []
+    for claim, count in zip(config.claims, _lab_counts(config, table, failures, quick)):
+        row = {"section": claim.section, "notebook": claim.notebook, "metric": claim.metric,
+               "column": claim.sweep.get("column", ""), "k": None, "n": None, "holds_for_seed_0": None,
+               "median": None, "worst": None, "worst_seed": None, "note": _count_cell(count)}
+        if not isinstance(count, str):
+            row.update(k=count.k, n=count.n, holds_for_seed_0=count.reference_holds, median=count.median,
+                       worst=count.worst, worst_seed=count.worst_seed)
+        records.append(row)
+    return pd.DataFrame(records).astype({"k": "Int64", "n": "Int64", "worst_seed": "Int64"})
+
+
+def _gallery_claims(config: Config) -> list:
+    return [c for c in config.claims if c.sweep.get("gallery_modes")] + [FIXATIONS_CLAIM]
+
+
+def _criterion_text(claim) -> str:
+    text = f"`{claim.sweep['column']}` {claim.comparison} {_fmt(claim.threshold)}"
+    if claim.coverage_min is not None:
+        text += f", `{claim.sweep['coverage_column']}` >= {_fmt(claim.coverage_min)}"
+    return text
+
+
+def _gallery_counts(config: Config, table, failures, quick=False) -> list:
+    """[(scene, mode, {criterion text: KOfN or text})] for every scene and mode of the reconstruct rows."""
+    rows = sweep_summary.seed_rows(table, noise_sigma=config.sweep.noise_sigma, quick=quick)
+    groups = list(dict.fromkeys(zip(rows["scene"], rows["mode"])))
+    out = []
+    for scene, mode in groups:
+        cells = {}
+        for claim in _gallery_claims(config):
+            cells[_criterion_text(claim)] = (_count(claim, table, failures, config.sweep, scene=scene, mode=mode,
+                                                    quick=quick)
+                                             if mode in claim.sweep["gallery_modes"] else "—")
+        out.append((scene, mode, cells))
+    return out
+
+
+def gallery_claim_counts(config: Config, table, failures=None, *, quick: bool | None = False):
+    """The claims that make sense on any scene, counted per scene and mode of the sweep.
+
+    The claims with ``gallery_modes`` in their selector, and :data:`FIXATIONS_CLAIM`;
+    ``quick`` as in :func:`sweep_claim_counts`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``scene``, ``mode``, ``criterion``, ``k``, ``n``, ``holds_for_seed_0``,
+        ``median``, ``worst``, ``worst_seed`` (None where the claim is not checked in
+        that mode).
+    """
+    import pandas as pd
+
+    records = []
+    for scene, mode, cells in _gallery_counts(config, table, failures, quick) if config.sweep else []:
+        for criterion, count in cells.items():
+            c = count if not isinstance(count, str) else None
+            records.append({"scene": scene, "mode": mode, "criterion": criterion, "k": c and c.k, "n": c and c.n,
+                            "holds_for_seed_0": c and c.reference_holds, "median": c and c.median,
+                            "worst": c and c.worst, "worst_seed": c and c.worst_seed})
+    return pd.DataFrame(records, columns=["scene", "mode", "criterion", "k", "n", "holds_for_seed_0", "median",
+                                          "worst", "worst_seed"]).astype({"k": "Int64", "n": "Int64",
+                                                                          "worst_seed": "Int64"})
+
+
+def gallery_limits(config: Config) -> dict:
+    """``{sweep column: threshold}`` of the any-scene claims (reference lines for the figures)."""
+    return {c.sweep["column"]: c.threshold for c in _gallery_claims(config)
+            if not isinstance(c.threshold, bool)}
+
+
+def _sweep_notes(config: Config, counts: list, missing: str) -> list:
+    """A plain sentence on the claims that hold for seed 0 but not for most seeds."""
+    if missing:
+        return [f"Holds in k of N: {missing}.", ""] if config.sweep is not None else []
+    only = [(c, n) for c, n in zip(config.claims, counts) if not isinstance(n, str) and n.holds_for_reference_only]
+    if not only:
+        return ["No claim counted on the sweep holds for seed 0 but not for most seeds.", ""]
+    lines = ["**Claims that hold for seed 0 (the single run above) but not for most seeds of the lab scene:**", ""]
+    lines += [f"- {c.section}: `{c.metric}` {c.comparison} {_fmt(c.threshold)}: holds on {n.describe()} seeds "
+              f"(median {_fmt(n.median)}, worst {_fmt(n.worst)} at seed {n.worst_seed})" for c, n in only]
+    return lines + [""]
+
+
+def _gallery_section(config: Config, table, failures, missing: str) -> list:
+    if config.sweep is None:
+        return []
+    lines = ["## The claims on every scene of the sweep", ""]
+    if missing:
+        return lines + [f"{missing[0].upper()}{missing[1:]}.", ""]
+    counts = _gallery_counts(config, table, failures)
+    if not counts:
+        return lines + ["The sweep's table has no reconstruct rows yet.", ""]
+    criteria = list(counts[0][2])
+    lines += [f"Per scene and mode, at noise {_fmt(config.sweep.noise_sigma)}: on how many seeds each criterion "
+              "holds, the median and the worst seed's value. The criteria are the claims' own (with their "
+              "coverage floors); \"—\": not checked in that mode.", "",
+              "| scene | mode | " + " | ".join(_cell(c) for c in criteria) + " |",
+              "|---|---|" + "---|" * len(criteria)]
+    flagged = []
+    for scene, mode, cells in counts:
+        lines.append(f"| {scene} | {mode} | " + " | ".join(_cell(_count_cell(cells[c], with_values=True))
+                                                        for c in criteria) + " |")
+        flagged += [f"{scene} / {mode}: {c} ({cells[c].describe()})" for c in criteria
+                    if not isinstance(cells[c], str) and cells[c].holds_for_reference_only]
+    lines.append("")
+    if flagged:
+        lines += ["**Holds for seed 0 but not for most seeds:** " + "; ".join(flagged) + ".", ""]
+    return lines
 
 
 def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Path) -> list:
@@ -246,9 +446,10 @@ def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Pat
 def write_report(config: Config, results) -> Path:
     """Write ``<results>/README.md``: the paper's claims beside the measured metrics.
 
-    Generated from each notebook's ``metrics.json`` and the config's claims and facts;
-    the only hand-typed text is the paper's statements (and section numbers). The
-    measured claims and the set-up facts are in separate tables.
+    Generated from each notebook's ``metrics.json``, the config's claims and facts and,
+    when the config has a ``[sweep]``, the sweep's table; the only hand-typed text is the
+    paper's statements (and section numbers). The measured claims and the set-up facts
+    are in separate tables; the claims counted on the sweep's seeds and scenes beside them.
     """
     results = Path(results)
     metrics = {n: _read_metrics(results / n) for n in config.notebooks}
@@ -260,7 +461,11 @@ def write_report(config: Config, results) -> Path:
         "dynamic integration of focus, camera vergence, and stereo\", ICCV 1988.",
         "",
     ]
-    lines += _claims_section(config, metrics, results)
+    table, failures, missing = load_sweep(config)
+    counts = _lab_counts(config, table, failures)
+    lines += _claims_section(config, metrics, results, [_count_cell(c) for c in counts])
+    lines += _sweep_notes(config, counts, missing)
+    lines += _gallery_section(config, table, failures, missing)
     lines += _facts_section(config, metrics, results)
     lines += ["## Notebooks", ""]
     for name, spec in config.notebooks.items():

@@ -24,6 +24,16 @@ a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
     coverage_min = 0.08                         # ... and its floor (part of the criterion)
     quick = { coverage_min = 0.05 }             # optional: the criterion of a quick run
     figure = "figure8_disparity.png"
+    # optional: the same criterion on every seed of the sweep (see below), or why not
+    sweep = { stage = "reconstruct", mode = "paper", column = "first_patch.patch_mean_abs_rel_error",
+              coverage_column = "first_patch.patch_valid_fraction" }
+    # not_swept = "real data, no seed"
+
+    [sweep]                                     # optional: the sweep the report counts on
+    table = "results/sweep/gallery/table.csv"   # relative to the repository root
+    scene = "scenes/lab.toml"                   # the lab scene (matched by file name)
+    noise_sigma = 1.0                           # grey levels of the rows counted
+    reference_seed = 0                          # the single-run notebooks' seed
 
     [[facts]]                                   # how the set-up was built: not claims
     statement = "the barrel hides the left image centre from the right camera"
@@ -36,6 +46,14 @@ a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
 
 The thresholds of the claims live only here: notebooks record measured values, never
 booleans against a typed limit.
+
+A claim's ``sweep`` selector (:data:`SWEEP_SELECTOR_KEYS`) names the sweep's stage and the
+table's column holding the claim's metric (and ``coverage_column``, the column of its
+coverage, which a claim with a floor must name); ``mode`` and ``fixations`` narrow the
+rows; ``gallery_modes`` lists the modes in which the claim is also checked on every scene
+of the sweep (the claims that make sense on any scene). The report then counts the seeds
+of the lab scene, at the ``[sweep]`` noise, on which the claim's criterion holds
+("holds in k of N"). A claim the sweep does not measure says why in ``not_swept``.
 
 ``inputs`` maps a notebook parameter to a file (``<notebook>/<file>`` inside the
 results folder) made by an earlier notebook; it sets the run order, and the
@@ -85,7 +103,8 @@ KERNEL = "python3"
 RUNNER_PARAMETERS = ("OUT_DIR",)
 
 __all__ = [
-    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "Config", "CLAIM_KINDS",
+    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "SweepSpec", "Config", "CLAIM_KINDS",
+    "SWEEP_SELECTOR_KEYS",
     "parse_value", "strip_run_metadata", "load_config", "run_order", "reproduce", "add_subparser",
 ]
 
@@ -170,6 +189,28 @@ class Claim:
     coverage_metric: str = ""
     coverage_min: object = None
     quick: dict = field(default_factory=dict)
+    sweep: dict = field(default_factory=dict)
+    not_swept: str = ""
+
+
+@dataclass
+class SweepSpec:
+    """The ``[sweep]`` table: the sweep table the report counts the claims on.
+
+    ``table`` is absolute (resolved against the repository root); ``scene`` names the lab
+    scene (rows are matched by the scene file's name); ``noise_sigma`` is the noise of the
+    rows counted (grey levels); ``reference_seed`` is the seed of the single-run notebooks.
+    """
+
+    table: Path
+    scene: str = "scenes/lab.toml"
+    noise_sigma: float = 1.0
+    reference_seed: int = 0
+
+    @property
+    def failures(self) -> Path:
+        """The sweep's ``failures.csv``, beside the table."""
+        return self.table.with_name("failures.csv")
 
 
 @dataclass
@@ -196,6 +237,7 @@ class Config:
     notebooks: dict          # name -> NotebookSpec, in file order
     claims: list
     facts: list = field(default_factory=list)
+    sweep: SweepSpec | None = None
 
 
 def _fail(source, where, msg):
@@ -221,9 +263,9 @@ def load_config(path) -> Config:
     """
     path = Path(path)
     data = _read_toml(path)
-    unknown = set(data) - {"notebooks", "claims", "facts"}
+    unknown = set(data) - {"notebooks", "claims", "facts", "sweep"}
     if unknown:
-        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts)")
+        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts, sweep)")
     tables = data.get("notebooks")
     if not isinstance(tables, dict) or not tables:
         _fail(path, "top level", "needs at least one [notebooks.<name>] table")
@@ -237,7 +279,8 @@ def load_config(path) -> Config:
     claims = [_claim(path, f"claims[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "claims"))]
     facts = [_fact(path, f"facts[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "facts"))]
     _order(notebooks, list(notebooks), source=path)   # rejects cycles early
-    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts)
+    sweep = _sweep_spec(path, data["sweep"]) if "sweep" in data else None
+    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts, sweep=sweep)
 
 
 _NOTEBOOK_KEYS = {"path", "parameters", "quick_parameters", "inputs", "outputs", "description"}
@@ -299,7 +342,8 @@ def _check_notebook_and_comparison(path: Path, where: str, table: dict, notebook
 
 
 _CLAIM_REQUIRED = {"statement", "section", "notebook", "metric", "comparison", "threshold"}
-_CLAIM_OPTIONAL = {"figure", "kind", "measured_over", "coverage_metric", "coverage_min", "quick"}
+_CLAIM_OPTIONAL = {"figure", "kind", "measured_over", "coverage_metric", "coverage_min", "quick", "sweep",
+                   "not_swept"}
 
 
 def _claim(path: Path, where: str, c: dict, notebooks: dict) -> Claim:
@@ -320,7 +364,72 @@ def _claim(path: Path, where: str, c: dict, notebooks: dict) -> Claim:
         _fail(path, where, f"quick = {quick!r}: expected a table with threshold and/or coverage_min")
     if "coverage_min" in quick and not has_floor:
         _fail(path, where, "quick.coverage_min needs coverage_metric and coverage_min")
+    if "sweep" in c:
+        _check_sweep_selector(path, where, c["sweep"], has_floor=has_floor)
+        if "not_swept" in c:
+            _fail(path, where, "sweep and not_swept exclude each other (a claim is swept, or says why not)")
+    if "not_swept" in c and not (isinstance(c["not_swept"], str) and c["not_swept"]):
+        _fail(path, where, f"not_swept = {c['not_swept']!r}: expected the reason (a non-empty string)")
     return Claim(**{key: c[key] for key in _CLAIM_REQUIRED | _CLAIM_OPTIONAL if key in c})
+
+
+SWEEP_SELECTOR_KEYS = {"stage": "the sweep's stage (focus, fixation, reconstruct, ablation); required",
+                       "column": "the table's column holding the claim's metric; required",
+                       "coverage_column": "the column of the fraction measured over (required with a coverage floor)",
+                       "mode": "only rows of this mode (paper or full_grid; stages that take a mode)",
+                       "fixations": "only rows with this many fixations (stages that take fixations)",
+                       "gallery_modes": "check the claim on every scene of the sweep in these modes"}
+"""The keys of a claim's ``sweep`` selector."""
+
+
+def _check_sweep_selector(path: Path, where: str, sel, *, has_floor: bool) -> None:
+    """A claim's ``sweep = {...}``, checked against the sweep's stages and parameters."""
+    from vsrlib.study.sweep_config import STAGE_PARAMETERS
+
+    if not isinstance(sel, dict):
+        _fail(path, where, f"sweep = {sel!r}: expected a table {{stage = ..., column = ...}}")
+    unknown = sorted(set(sel) - set(SWEEP_SELECTOR_KEYS))
+    if unknown:
+        _fail(path, f"{where}.sweep", f"unknown key(s) {unknown} (allowed: {', '.join(SWEEP_SELECTOR_KEYS)})")
+    for key in ("stage", "column"):
+        if not (isinstance(sel.get(key), str) and sel[key]):
+            _fail(path, f"{where}.sweep", f"needs {key} ({SWEEP_SELECTOR_KEYS[key]})")
+    stage = sel["stage"]
+    if stage not in STAGE_PARAMETERS:
+        _fail(path, f"{where}.sweep", f"stage = {stage!r}: expected one of {', '.join(sorted(STAGE_PARAMETERS))}")
+    if has_floor and not sel.get("coverage_column"):
+        _fail(path, f"{where}.sweep", "the claim has a coverage floor: name its column (coverage_column)")
+    for key in ("mode", "fixations", "gallery_modes"):
+        taken = "mode" if key == "gallery_modes" else key
+        if key in sel and taken not in STAGE_PARAMETERS[stage]:
+            _fail(path, f"{where}.sweep", f"{key}: stage {stage!r} takes no {taken}")
+    modes = ([sel["mode"]] if "mode" in sel else []) + list(sel.get("gallery_modes", []))
+    if not isinstance(sel.get("gallery_modes", []), list) or any(m not in ("paper", "full_grid") for m in modes):
+        _fail(path, f"{where}.sweep", f"mode = {sel.get('mode')!r}, gallery_modes = {sel.get('gallery_modes')!r}: "
+                                      "modes are 'paper' or 'full_grid' (gallery_modes a list)")
+    if "fixations" in sel and not (isinstance(sel["fixations"], int) and not isinstance(sel["fixations"], bool)
+                                   and sel["fixations"] >= 1):
+        _fail(path, f"{where}.sweep", f"fixations = {sel['fixations']!r}: expected an integer >= 1")
+
+
+def _sweep_spec(path: Path, t) -> SweepSpec:
+    """The ``[sweep]`` table, checked."""
+    if not isinstance(t, dict):
+        _fail(path, "[sweep]", "must be a table")
+    _check_keys(path, "[sweep]", t, {"table"}, {"scene", "noise_sigma", "reference_seed"})
+    if not (isinstance(t["table"], str) and t["table"]):
+        _fail(path, "[sweep]", f"table = {t['table']!r}: expected the sweep's table.csv (a path)")
+    noise = t.get("noise_sigma", 1.0)
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 <= noise < 100:
+        _fail(path, "[sweep]", f"noise_sigma = {noise!r}: expected grey levels in 0..100")
+    seed = t.get("reference_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        _fail(path, "[sweep]", f"reference_seed = {seed!r}: expected an integer >= 0")
+    if not (isinstance(t.get("scene", ""), str)):
+        _fail(path, "[sweep]", f"scene = {t['scene']!r}: expected a scene file's path")
+    table = Path(t["table"])
+    return SweepSpec(table=table if table.is_absolute() else REPO_ROOT / table,
+                     scene=t.get("scene", "scenes/lab.toml"), noise_sigma=float(noise), reference_seed=seed)
 
 
 def _fact(path: Path, where: str, c: dict, notebooks: dict) -> Fact:
