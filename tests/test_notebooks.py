@@ -39,11 +39,68 @@ MAY_NOT_HOLD = {("07_integration_ablation", "integrated_beats_every_single_cue_o
                 ("04_focus_grid_stereo", "motorcycle_margin_pair_prior")}
 
 
+QUICK_SWEEP = """
+[sweep]
+name = "quick"
+calibration = "{root}/results/02_focus_search/focus_calibration.json"
+out_dir = "{out}"
+
+[[grid]]
+stage = "focus"
+seed = [0, 1]
+noise_sigma = [0.0, 1.0, 2.0]
+quick = true
+
+[[grid]]
+stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = [0, 1]
+mode = ["paper", "full_grid"]
+fixations = 1
+
+[[grid]]
+stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+noise_sigma = [0.0, 2.0]
+fixations = 1
+
+[[grid]]
+stage = "reconstruct"
+scene = "{no_barrel}"
+seed = 0
+mode = ["paper", "full_grid"]
+fixations = 1
+"""
+
+
+def _lab_without_barrel(folder):
+    """The lab scene with its barrel taken out: the first fixation lands on the rear wall."""
+    text = (rp.REPO_ROOT / "scenes" / "lab.toml").read_text()
+    blocks = text.split("[[objects]]")
+    path = folder / "no_barrel.toml"
+    path.write_text("[[objects]]".join(b for b in blocks if 'name = "barrel"' not in b))
+    return path
+
+
 @pytest.fixture(scope="module")
-def quick_results(tmp_path_factory):
-    """Run every notebook that can run, in quick mode, into a temporary results folder."""
+def quick_sweep(tmp_path_factory):
+    """A small real sweep (about 90 s serial) for notebook 08: quick focus tasks at noise 0, 1 and 2, one-fixation
+    reconstructions of the lab (2 seeds, both modes; noise 0 and 2) and of the lab without its barrel."""
+    folder = tmp_path_factory.mktemp("sweep")
+    config = folder / "quick.toml"
+    config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
+                                         no_barrel=_lab_without_barrel(folder)))
+    assert main(["sweep", str(config), "--serial", "--no-progress"]) == 0
+    return folder / "out" / "table.csv"
+
+
+@pytest.fixture(scope="module")
+def quick_results(tmp_path_factory, quick_sweep):
+    """Run every notebook that can run, in quick mode, into a temporary results folder (08 reads the quick sweep)."""
     results = tmp_path_factory.mktemp("results")
-    assert main(["reproduce", "--quick", "--jobs", "2", "--results", str(results)]) == 0
+    assert main(["reproduce", "--quick", "--jobs", "2", "--results", str(results),
+                 "-p", "SWEEP_TABLE", str(quick_sweep)]) == 0
     return results
 
 
@@ -318,6 +375,67 @@ def test_07_integration_ablation(quick_results):
     assert m["single_cues_not_beaten_on_coverage"] == not_beaten
     assert m["integrated_beats_every_single_cue_on_coverage"] is (not not_beaten)
     assert m["integrated_beats_every_single_cue_on_error"] is (not m["single_cues_not_beaten_on_error"])
+
+
+# ------------------------------------------------------------------ 08 robustness
+@pytest.mark.notebooks
+def test_08_robustness(quick_results, quick_sweep):
+    import pandas as pd
+
+    m = metrics_of(quick_results, "08_robustness")
+    raw = pd.read_csv(quick_sweep)
+    # every row of the table was read, none failed: 6 focus tasks, 8 reconstructions
+    assert m["rows_read"] == len(raw) == 14 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 8}
+    lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
+    assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
+    # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
+    rows = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False) & (raw["mode"] == "paper")
+               & (raw["noise_sigma"] == 1.0)]
+    assert lab["paper"]["coverage_median"] == pytest.approx(rows["coverage"].median(), rel=1e-9)
+    worst = rows.loc[rows["field_mean_abs_rel_error"].idxmax()]
+    assert lab["paper"]["field_mean_abs_rel_error_worst"] == pytest.approx(worst["field_mean_abs_rel_error"], rel=1e-9)
+    assert lab["paper"]["field_mean_abs_rel_error_worst_seed"] == worst["seed"]
+    # against truth, one fixation a run: the first fixation lands on every lab seed and its patch
+    # is accurate (measured map error 3.9e-4 paper, 6.1e-4 full grid: bounds the claim's 1.5e-3);
+    # the full grid covers more than the paper's rectangle (measured 17.7 % against 3.9 %)
+    for mode in ("paper", "full_grid"):
+        assert lab[mode]["first_fixation_failed"] == 0 and lab[mode]["first_patch_empty"] == 0
+        assert lab[mode]["all_fixations_succeeded"] == 1.0
+        assert 0 < lab[mode]["field_mean_abs_rel_error_median"] <= 1.5e-3
+        assert lab[mode]["field_gross_error_fraction_median"] <= 1e-3
+    assert lab["full_grid"]["coverage_median"] > 2 * lab["paper"]["coverage_median"] > 0
+    # the noise series has each level, focus and map; the focus search stays within the claim's 0.3 %
+    series = m["noise_series"]
+    assert set(series["median_abs_rel_depth_error_105mm_held_out"]) == {"0", "1", "2"}
+    assert set(series["field_mean_abs_rel_error"]) == {"0", "1", "2"}
+    assert series["median_abs_rel_depth_error_105mm_held_out"]["1"]["seeds"] == 2
+    assert all(v["median"] <= 3e-3 for v in series["median_abs_rel_depth_error_105mm_held_out"].values())
+    assert series["coverage"]["1"]["seeds"] == 2 and series["coverage"]["0"]["seeds"] == 1
+    # the claims on the lab seeds: every selector names a column of a real table, the barrel is
+    # fixated first on both seeds, and the map claims fail their coverage floor (0.2 of the
+    # field) after one fixation: the floor is part of the criterion
+    k_of_n = m["claims_k_of_n"]
+    swept = {c.metric for c in CONFIG.claims if c.sweep}
+    assert set(k_of_n) == swept
+    for metric in ("first_fixation_object", "occlusion_side_correct", "patch_mean_abs_rel_error",
+                   "median_abs_rel_depth_error_105mm_held_out", "fixation_range_rel_error"):
+        assert k_of_n[metric] == {"k": 2, "n": 2, "holds_for_seed_0": True}, metric
+    assert k_of_n["field_mean_abs_rel_error"]["k"] == 0 and k_of_n["field_mean_abs_rel_error"]["n"] == 2
+    claims = pd.read_csv(quick_results / "08_robustness" / "claims_k_of_n.csv")
+    assert not claims["note"].str.startswith("undecidable").any()
+    # without its barrel the lab's first fixation is the rear wall: no occlusion to find
+    no_barrel = raw[raw["scene"].str.endswith("no_barrel.toml", na=False)]
+    assert set(no_barrel["first_fixation_object"]) == {"rear_wall"}
+
+
+@pytest.mark.notebooks
+def test_08_robustness_without_a_table_says_run_make_sweep(tmp_path, capsys):
+    status = main(["reproduce", "--quick", "--only", "08_robustness", "--results", str(tmp_path),
+                   "-p", "SWEEP_TABLE", str(tmp_path / "no_such_table.csv")])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "FileNotFoundError: no sweep table" in err and "run `make sweep`" in err
 
 
 @pytest.mark.notebooks

@@ -180,10 +180,22 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
 
 
 def _groups(rows: pd.DataFrame) -> list:
-    """(scene name, mode) pairs in the table's scene order, paper mode before full grid."""
+    """(scene name, mode) pairs in the table's scene order, paper mode before full grid.
+
+    Raises ValueError when a group has several rows for one seed (e.g. quick and full
+    rows of the same task, or two fixation counts): its seeds would be counted twice.
+    """
     scenes = list(dict.fromkeys(rows["scene_name"]))
     modes = [m for m in MODES if m in set(rows["mode"])] + sorted(set(rows["mode"].dropna()) - set(MODES))
-    return [(s, m) for s in scenes for m in modes if ((rows["scene_name"] == s) & (rows["mode"] == m)).any()]
+    groups = [(s, m) for s in scenes for m in modes if ((rows["scene_name"] == s) & (rows["mode"] == m)).any()]
+    for s, m in groups:
+        seeds = rows.loc[(rows["scene_name"] == s) & (rows["mode"] == m), "seed"]
+        if seeds.duplicated().any():
+            raise ValueError(f"the sweep's table has several rows for seed(s) "
+                             f"{sorted(set(seeds[seeds.duplicated()].astype(int)))} of scene {s!r}, mode {m!r} "
+                             "(quick and full rows, or several fixation counts): select one (quick=..., or a "
+                             "table of one sweep)")
+    return groups
 
 
 def _number(value) -> float:

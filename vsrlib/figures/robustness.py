@@ -76,7 +76,7 @@ def _strip(ax, position: float, values: np.ndarray, seeds: np.ndarray, colour: s
     """One horizontal box of the finite values, every value a jittered point; the highlight seed in red."""
     finite = np.isfinite(values)
     if finite.sum() >= 2:
-        ax.boxplot(values[finite], positions=[position], vert=False, widths=0.6, showfliers=False,
+        ax.boxplot(values[finite], positions=[position], orientation="horizontal", widths=0.6, showfliers=False,
                    patch_artist=True, boxprops=dict(facecolor=colour, alpha=0.2), medianprops=dict(color=colour))
     xy = (values, position + rng.uniform(-0.18, 0.18, values.size))
     ax.scatter(*(v[finite] for v in xy), s=14, color=colour, alpha=0.8, zorder=3, label=label)

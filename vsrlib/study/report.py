@@ -284,10 +284,10 @@ def _count_cell(count, *, with_values: bool = False) -> str:
                                                         (count.failed_tasks, "failed task(s)")) if seeds]
     if notes:
         text += f" ({', '.join(notes)})"
-    if with_values and count.median is not None:
-        text += f"; median {_fmt(count.median)}, worst {_fmt(count.worst)} (seed {count.worst_seed})"
     if count.holds_for_reference_only:
         text = f"**{text}: holds for seed {count.reference_seed}, not for most seeds**"
+    if with_values and count.median is not None:
+        text += f"; median {_fmt(count.median)}, worst {_fmt(count.worst)} (seed {count.worst_seed})"
     return text
 
 
@@ -385,8 +385,9 @@ def _sweep_notes(config: Config, counts: list, missing: str) -> list:
     if not only:
         return ["No claim counted on the sweep holds for seed 0 but not for most seeds.", ""]
     lines = ["**Claims that hold for seed 0 (the single run above) but not for most seeds of the lab scene:**", ""]
-    lines += [f"- {c.section}: `{c.metric}` {c.comparison} {_fmt(c.threshold)}: holds on {n.describe()} seeds "
-              f"(median {_fmt(n.median)}, worst {_fmt(n.worst)} at seed {n.worst_seed})" for c, n in only]
+    lines += [f"- {c.section}: `{c.metric}` {c.comparison} {_fmt(c.threshold)}: holds on {n.describe()} seeds"
+              + (f" (median {_fmt(n.median)}, worst {_fmt(n.worst)} at seed {n.worst_seed})"
+                 if n.median is not None else "") for c, n in only]
     return lines + [""]
 
 

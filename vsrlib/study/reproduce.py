@@ -377,7 +377,8 @@ SWEEP_SELECTOR_KEYS = {"stage": "the sweep's stage (focus, fixation, reconstruct
                        "column": "the table's column holding the claim's metric; required",
                        "coverage_column": "the column of the fraction measured over (required with a coverage floor)",
                        "mode": "only rows of this mode (paper or full_grid; stages that take a mode)",
-                       "fixations": "only rows with this many fixations (stages that take fixations)",
+                       "fixations": "only rows with this many fixations (the reconstruct stage's table holds the "
+                                    "fixations a run tried there)",
                        "gallery_modes": "check the claim on every scene of the sweep in these modes"}
 """The keys of a claim's ``sweep`` selector."""
 
