@@ -49,6 +49,7 @@ SWEEP_HINT = "run `make sweep` (python -m vsrlib sweep sweeps/gallery.toml) to m
 
 MODES = ("paper", "full_grid")
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
+_TIDY = "vsrlib.sweep_summary.tidy"
 _NOISE_FIGURES = (("focus", "median_abs_rel_depth_error_105mm_held_out"), ("focus", "found_fraction_105mm_held_out"),
                   ("reconstruct", "field_mean_abs_rel_error"), ("reconstruct", "coverage"))
 
@@ -80,7 +81,7 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        A copy.
+        A copy, marked tidy (``attrs``); a table already marked is returned as it is.
 
     Raises
     ------
@@ -89,6 +90,8 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
     """
     if not isinstance(table, pd.DataFrame):
         raise TypeError(f"table must be a pandas DataFrame (a sweep's table), got {type(table).__name__}")
+    if table.attrs.get(_TIDY):
+        return table
     frame = table.loc[:, ~table.columns.duplicated()].copy()
     frame = frame.drop(columns=[c for c in ("scene_name", "all_fixations_succeeded") if c in frame.columns])
     mangled = [c for c in frame.columns if c.endswith(".1") and c[:-2] in _PARAMETERS]
@@ -106,6 +109,7 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
         done, tried = _numbers(frame, "successful_fixations"), _numbers(frame, "fixations")
         frame["all_fixations_succeeded"] = [bool(d == t) if np.isfinite(d) and np.isfinite(t) else math.nan
                                             for d, t in zip(done, tried)]
+    frame.attrs[_TIDY] = True
     return frame
 
 

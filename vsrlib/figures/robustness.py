@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-__all__ = ["SEED_PANELS", "NOISE_PANELS", "plot_seed_distributions", "plot_noise_series", "plot_stage_failures"]
+__all__ = ["SEED_PANELS", "NOISE_PANELS", "NOISE_LEVELS", "plot_seed_distributions", "plot_noise_series", "plot_stage_failures"]
 
 SEED_PANELS = (
     ("coverage", "coverage of the field (within 1 %)", "percent"),
@@ -42,6 +42,9 @@ NOISE_PANELS = (
 )
 """(figure, axis label, scale) of the panels of :func:`plot_noise_series`."""
 
+NOISE_LEVELS = (0.0, 1.0, 2.0, 4.0, 8.0)
+"""The study's noise series (grey levels): always on the x axis of :func:`plot_noise_series`."""
+
 _MODE_COLOURS = {"paper": "tab:blue", "full_grid": "tab:green"}
 _JITTER_SEED = 0   # the points' jitter is seeded: the same table draws the same picture
 
@@ -57,15 +60,18 @@ def _need(frame, columns, what: str) -> pd.DataFrame:
 
 def _scale_axis(ax, scale: str, axis: str = "x") -> None:
     """Log, percent (from 0) or count (integers from 0) along ``axis``."""
-    from matplotlib.ticker import MaxNLocator, PercentFormatter
+    from matplotlib.ticker import MaxNLocator, NullFormatter, PercentFormatter
 
     which = ax.xaxis if axis == "x" else ax.yaxis
     low = ax.set_xlim if axis == "x" else ax.set_ylim
     if scale == "log":
         (ax.set_xscale if axis == "x" else ax.set_yscale)("log")
+        which.set_minor_formatter(NullFormatter())     # labelled minor ticks overlap over a short range
     elif scale == "percent":
         which.set_major_formatter(PercentFormatter(1.0))
-        low(left=0) if axis == "x" else low(bottom=0)
+        top = ax.dataLim.x1 if axis == "x" else ax.dataLim.y1
+        top = 1.08 * top if np.isfinite(top) and top > 0 else 0.01
+        low(0, top)
     elif scale == "count":
         which.set_major_locator(MaxNLocator(integer=True))
         low(left=-0.3) if axis == "x" else low(bottom=-0.3)
@@ -158,7 +164,8 @@ def plot_noise_series(values: pd.DataFrame, *, highlight_seed: int = 0, panels=N
     Returns
     -------
     fig : matplotlib Figure
-        One axes per panel (2 columns); x is the noise in grey levels; the median line is
+        One axes per panel (2 columns); x is the noise in grey levels (ticks at
+        :data:`NOISE_LEVELS` and any other level in the table); the median line is
         labelled ``median``.
     """
     values = _need(values, ["figure", "noise_sigma", "seed", "value"], "values")
@@ -179,11 +186,13 @@ def plot_noise_series(values: pd.DataFrame, *, highlight_seed: int = 0, panels=N
             mark = at["seed"].to_numpy(int) == highlight_seed
             ax.scatter(level + jitter[mark], v[mark], s=50, marker="D", facecolor="none", edgecolor="red", zorder=4)
             medians.append(float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan)
-        ax.plot(levels, medians, "-", color="tab:blue", lw=1.5, label="median")
+        ax.plot(levels, medians, "-", marker="_", ms=22, mew=2, color="tab:blue", lw=1.5, label="median")
         if not levels:
             ax.text(0.5, 0.5, "not in the table", transform=ax.transAxes, ha="center", color="0.4")
         _scale_axis(ax, scale, axis="y")
-        ax.set_xticks(levels)
+        ticks = sorted(set(levels) | set(NOISE_LEVELS))
+        ax.set_xticks(ticks)
+        ax.set_xlim(min(ticks) - 0.6, max(ticks) + 0.6)
         ax.set_xlabel("sensor noise (grey levels)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
