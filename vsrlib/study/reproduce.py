@@ -24,6 +24,16 @@ a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
     coverage_min = 0.08                         # ... and its floor (part of the criterion)
     quick = { coverage_min = 0.05 }             # optional: the criterion of a quick run
     figure = "figure8_disparity.png"
+    # optional: the same criterion on every seed of the sweep (see below), or why not
+    sweep = { stage = "reconstruct", mode = "paper", column = "first_patch.patch_mean_abs_rel_error",
+              coverage_column = "first_patch.patch_valid_fraction" }
+    # not_swept = "real data, no seed"
+
+    [sweep]                                     # optional: the sweep the report counts on
+    table = "results/sweep/gallery/table.csv"   # relative to the repository root
+    scene = "scenes/lab.toml"                   # the lab scene (matched by file name)
+    noise_sigma = 1.0                           # grey levels of the rows counted
+    reference_seed = 0                          # the single-run notebooks' seed
 
     [[facts]]                                   # how the set-up was built: not claims
     statement = "the barrel hides the left image centre from the right camera"
@@ -36,6 +46,14 @@ a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
 
 The thresholds of the claims live only here: notebooks record measured values, never
 booleans against a typed limit.
+
+A claim's ``sweep`` selector (:data:`SWEEP_SELECTOR_KEYS`) names the sweep's stage and the
+table's column holding the claim's metric (and ``coverage_column``, the column of its
+coverage, which a claim with a floor must name); ``mode`` and ``fixations`` narrow the
+rows; ``gallery_modes`` lists the modes in which the claim is also checked on every scene
+of the sweep (the claims that make sense on any scene). The report then counts the seeds
+of the lab scene, at the ``[sweep]`` noise, on which the claim's criterion holds
+("holds in k of N"). A claim the sweep does not measure says why in ``not_swept``.
 
 ``inputs`` maps a notebook parameter to a file (``<notebook>/<file>`` inside the
 results folder) made by an earlier notebook; it sets the run order, and the
@@ -55,7 +73,8 @@ notebook untouched. A failure stops the run with a message naming the notebook, 
 cell and the error, and a non-zero exit status.
 
 Finally ``results/README.md`` is generated from every notebook's ``metrics.json``,
-the claims and the facts: nothing in it is typed by hand except the paper's statements.
+the claims and the facts (:func:`vsrlib.study.report.write_report`): nothing in it is
+typed by hand except the paper's statements.
 
 What a notebook does in its own first cells (the type check of its parameters, its
 paths resolved against the repository root, the fallbacks for missing inputs) is in
@@ -65,8 +84,6 @@ paths resolved against the repository root, the fallbacks for missing inputs) is
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import shutil
 import sys
@@ -76,6 +93,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vsrlib.common.files import atomic_write_text
+from vsrlib.study.report import COMPARISONS, write_report
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 """The repository root: notebooks run with it as working directory."""
@@ -83,16 +101,11 @@ DEFAULT_CONFIG = REPO_ROOT / "notebooks" / "reproduce.toml"
 DEFAULT_RESULTS = REPO_ROOT / "results"
 KERNEL = "python3"
 RUNNER_PARAMETERS = ("OUT_DIR",)
-COMPARISONS = {
-    "==": lambda a, b: a == b, "!=": lambda a, b: a != b,
-    "<=": lambda a, b: a <= b, "<": lambda a, b: a < b,
-    ">=": lambda a, b: a >= b, ">": lambda a, b: a > b,
-}
 
 __all__ = [
-    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "Config", "CLAIM_KINDS",
-    "parse_value", "strip_run_metadata", "load_config", "run_order", "reproduce",
-    "write_report", "evaluate_claim", "claim_criterion", "add_subparser",
+    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "SweepSpec", "Config", "CLAIM_KINDS",
+    "SWEEP_SELECTOR_KEYS",
+    "parse_value", "strip_run_metadata", "load_config", "run_order", "reproduce", "add_subparser",
 ]
 
 
@@ -176,6 +189,28 @@ class Claim:
     coverage_metric: str = ""
     coverage_min: object = None
     quick: dict = field(default_factory=dict)
+    sweep: dict = field(default_factory=dict)
+    not_swept: str = ""
+
+
+@dataclass
+class SweepSpec:
+    """The ``[sweep]`` table: the sweep table the report counts the claims on.
+
+    ``table`` is absolute (resolved against the repository root); ``scene`` names the lab
+    scene (rows are matched by the scene file's name); ``noise_sigma`` is the noise of the
+    rows counted (grey levels); ``reference_seed`` is the seed of the single-run notebooks.
+    """
+
+    table: Path
+    scene: str = "scenes/lab.toml"
+    noise_sigma: float = 1.0
+    reference_seed: int = 0
+
+    @property
+    def failures(self) -> Path:
+        """The sweep's ``failures.csv``, beside the table."""
+        return self.table.with_name("failures.csv")
 
 
 @dataclass
@@ -202,6 +237,7 @@ class Config:
     notebooks: dict          # name -> NotebookSpec, in file order
     claims: list
     facts: list = field(default_factory=list)
+    sweep: SweepSpec | None = None
 
 
 def _fail(source, where, msg):
@@ -227,9 +263,9 @@ def load_config(path) -> Config:
     """
     path = Path(path)
     data = _read_toml(path)
-    unknown = set(data) - {"notebooks", "claims", "facts"}
+    unknown = set(data) - {"notebooks", "claims", "facts", "sweep"}
     if unknown:
-        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts)")
+        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts, sweep)")
     tables = data.get("notebooks")
     if not isinstance(tables, dict) or not tables:
         _fail(path, "top level", "needs at least one [notebooks.<name>] table")
@@ -243,7 +279,8 @@ def load_config(path) -> Config:
     claims = [_claim(path, f"claims[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "claims"))]
     facts = [_fact(path, f"facts[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "facts"))]
     _order(notebooks, list(notebooks), source=path)   # rejects cycles early
-    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts)
+    sweep = _sweep_spec(path, data["sweep"]) if "sweep" in data else None
+    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts, sweep=sweep)
 
 
 _NOTEBOOK_KEYS = {"path", "parameters", "quick_parameters", "inputs", "outputs", "description"}
@@ -305,7 +342,8 @@ def _check_notebook_and_comparison(path: Path, where: str, table: dict, notebook
 
 
 _CLAIM_REQUIRED = {"statement", "section", "notebook", "metric", "comparison", "threshold"}
-_CLAIM_OPTIONAL = {"figure", "kind", "measured_over", "coverage_metric", "coverage_min", "quick"}
+_CLAIM_OPTIONAL = {"figure", "kind", "measured_over", "coverage_metric", "coverage_min", "quick", "sweep",
+                   "not_swept"}
 
 
 def _claim(path: Path, where: str, c: dict, notebooks: dict) -> Claim:
@@ -326,7 +364,73 @@ def _claim(path: Path, where: str, c: dict, notebooks: dict) -> Claim:
         _fail(path, where, f"quick = {quick!r}: expected a table with threshold and/or coverage_min")
     if "coverage_min" in quick and not has_floor:
         _fail(path, where, "quick.coverage_min needs coverage_metric and coverage_min")
+    if "sweep" in c:
+        _check_sweep_selector(path, where, c["sweep"], has_floor=has_floor)
+        if "not_swept" in c:
+            _fail(path, where, "sweep and not_swept exclude each other (a claim is swept, or says why not)")
+    if "not_swept" in c and not (isinstance(c["not_swept"], str) and c["not_swept"]):
+        _fail(path, where, f"not_swept = {c['not_swept']!r}: expected the reason (a non-empty string)")
     return Claim(**{key: c[key] for key in _CLAIM_REQUIRED | _CLAIM_OPTIONAL if key in c})
+
+
+SWEEP_SELECTOR_KEYS = {"stage": "the sweep's stage (focus, fixation, reconstruct, ablation); required",
+                       "column": "the table's column holding the claim's metric; required",
+                       "coverage_column": "the column of the fraction measured over (required with a coverage floor)",
+                       "mode": "only rows of this mode (paper or full_grid; stages that take a mode)",
+                       "fixations": "only rows with this many fixations (the reconstruct stage's table holds the "
+                                    "fixations a run tried there)",
+                       "gallery_modes": "check the claim on every scene of the sweep in these modes"}
+"""The keys of a claim's ``sweep`` selector."""
+
+
+def _check_sweep_selector(path: Path, where: str, sel, *, has_floor: bool) -> None:
+    """A claim's ``sweep = {...}``, checked against the sweep's stages and parameters."""
+    from vsrlib.study.sweep_config import STAGE_PARAMETERS
+
+    if not isinstance(sel, dict):
+        _fail(path, where, f"sweep = {sel!r}: expected a table {{stage = ..., column = ...}}")
+    unknown = sorted(set(sel) - set(SWEEP_SELECTOR_KEYS))
+    if unknown:
+        _fail(path, f"{where}.sweep", f"unknown key(s) {unknown} (allowed: {', '.join(SWEEP_SELECTOR_KEYS)})")
+    for key in ("stage", "column"):
+        if not (isinstance(sel.get(key), str) and sel[key]):
+            _fail(path, f"{where}.sweep", f"needs {key} ({SWEEP_SELECTOR_KEYS[key]})")
+    stage = sel["stage"]
+    if stage not in STAGE_PARAMETERS:
+        _fail(path, f"{where}.sweep", f"stage = {stage!r}: expected one of {', '.join(sorted(STAGE_PARAMETERS))}")
+    if has_floor and not sel.get("coverage_column"):
+        _fail(path, f"{where}.sweep", "the claim has a coverage floor: name its column (coverage_column)")
+    for key in ("mode", "fixations", "gallery_modes"):
+        taken = "mode" if key == "gallery_modes" else key
+        if key in sel and taken not in STAGE_PARAMETERS[stage]:
+            _fail(path, f"{where}.sweep", f"{key}: stage {stage!r} takes no {taken}")
+    modes = ([sel["mode"]] if "mode" in sel else []) + list(sel.get("gallery_modes", []))
+    if not isinstance(sel.get("gallery_modes", []), list) or any(m not in ("paper", "full_grid") for m in modes):
+        _fail(path, f"{where}.sweep", f"mode = {sel.get('mode')!r}, gallery_modes = {sel.get('gallery_modes')!r}: "
+                                      "modes are 'paper' or 'full_grid' (gallery_modes a list)")
+    if "fixations" in sel and not (isinstance(sel["fixations"], int) and not isinstance(sel["fixations"], bool)
+                                   and sel["fixations"] >= 1):
+        _fail(path, f"{where}.sweep", f"fixations = {sel['fixations']!r}: expected an integer >= 1")
+
+
+def _sweep_spec(path: Path, t) -> SweepSpec:
+    """The ``[sweep]`` table, checked."""
+    if not isinstance(t, dict):
+        _fail(path, "[sweep]", "must be a table")
+    _check_keys(path, "[sweep]", t, {"table"}, {"scene", "noise_sigma", "reference_seed"})
+    if not (isinstance(t["table"], str) and t["table"]):
+        _fail(path, "[sweep]", f"table = {t['table']!r}: expected the sweep's table.csv (a path)")
+    noise = t.get("noise_sigma", 1.0)
+    if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 <= noise < 100:
+        _fail(path, "[sweep]", f"noise_sigma = {noise!r}: expected grey levels in 0..100")
+    seed = t.get("reference_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        _fail(path, "[sweep]", f"reference_seed = {seed!r}: expected an integer >= 0")
+    if not (isinstance(t.get("scene", ""), str)):
+        _fail(path, "[sweep]", f"scene = {t['scene']!r}: expected a scene file's path")
+    table = Path(t["table"])
+    return SweepSpec(table=table if table.is_absolute() else REPO_ROOT / table,
+                     scene=t.get("scene", "scenes/lab.toml"), noise_sigma=float(noise), reference_seed=seed)
 
 
 def _fact(path: Path, where: str, c: dict, notebooks: dict) -> Fact:
@@ -725,242 +829,6 @@ def _run_plan(runnable: list, results: Path, progress: bool, jobs: int, ran: lis
                 _say(f"[{len(ran)}/{total}] {name} done in {elapsed:.1f} s -> {results / name}")
     if failures:
         raise failures[0]
-
-
-# ----------------------------------------------------------------------- the report
-def _lookup(metrics: dict, key: str):
-    value = metrics
-    for part in key.split("."):
-        if not isinstance(value, dict) or part not in value:
-            raise KeyError(key)
-        value = value[part]
-    return value
-
-
-def _measured(metrics: dict | None, key: str):
-    """The value of a (dotted) metric, None when absent or null."""
-    if metrics is None or not key:
-        return None
-    try:
-        return _lookup(metrics, key)
-    except KeyError:
-        return None
-
-
-def _compare(value, comparison: str, threshold):
-    """True/False, or None when the two cannot be compared."""
-    if value is None:
-        return None
-    try:
-        return bool(COMPARISONS[comparison](value, threshold))
-    except TypeError:
-        return None
-
-
-def claim_criterion(claim: Claim, metrics: dict | None) -> tuple[object, object, bool]:
-    """(threshold, coverage floor, quick) that apply to a claim given a notebook's metrics.
-
-    A quick run (``metrics["quick"]`` true) uses the claim's ``quick`` criterion where it
-    has one; the floor is None for a claim without a coverage.
-    """
-    quick = bool(metrics and metrics.get("quick") is True and claim.quick)
-    source = claim.quick if quick else {}
-    return (source.get("threshold", claim.threshold), source.get("coverage_min", claim.coverage_min), quick)
-
-
-def evaluate_claim(claim: Claim, metrics: dict | None):
-    """(measured value, holds) of a claim; holds is None when it cannot be decided.
-
-    A claim with a coverage holds only when its value meets the threshold *and* the
-    fraction it was measured over (``coverage_metric``) meets its floor, so that an
-    error cannot look better by keeping less.
-    """
-    value = _measured(metrics, claim.metric)
-    threshold, floor, _ = claim_criterion(claim, metrics)
-    holds = _compare(value, claim.comparison, threshold)
-    if holds is None or not claim.coverage_metric:
-        return value, holds
-    coverage = _measured(metrics, claim.coverage_metric)
-    covered = _compare(coverage, ">=", floor)
-    if covered is None:
-        return value, None
-    return value, holds and covered
-
-
-def _fmt(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            return str(value)
-        return f"{value:.4g}"
-    if value is None:
-        return "—"
-    if isinstance(value, (list, dict)):
-        text = json.dumps(value)
-        return text if len(text) <= 60 else text[:57] + "..."
-    return str(value)
-
-
-def _flatten(d: dict, prefix: str = "") -> list:
-    out = []
-    for k in sorted(d):
-        v = d[k]
-        if isinstance(v, dict) and v:
-            out.extend(_flatten(v, f"{prefix}{k}."))
-        else:
-            out.append((f"{prefix}{k}", v))
-    return out
-
-
-def _cell(text) -> str:
-    """Text safe inside a markdown table cell."""
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
-def _parameters_used(executed: Path) -> dict:
-    """Parameters papermill gave an executed notebook (OUT_DIR, a temporary path, left out)."""
-    try:
-        nb = json.loads(executed.read_text(encoding="utf-8"))
-        params = dict(nb["metadata"]["papermill"]["parameters"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}
-    params.pop("OUT_DIR", None)
-    return params
-
-
-def _read_metrics(folder: Path):
-    try:
-        return json.loads((folder / "metrics.json").read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def _figure_link(results: Path, notebook: str, figure: str) -> str:
-    if not figure:
-        return ""
-    return f"[{figure}]({notebook}/{figure})" if (results / notebook / figure).is_file() else f"{figure} (missing)"
-
-
-def _claim_row(claim: Claim, metrics: dict | None, results: Path) -> tuple[str, bool | None]:
-    """One markdown row of the claims table, and whether the claim holds."""
-    value, holds = evaluate_claim(claim, metrics)
-    status = {True: "yes", False: "**no**", None: "not measured"}[holds]
-    if holds is None and value is not None:
-        status = "undecidable"
-    threshold, floor, quick = claim_criterion(claim, metrics)
-    measured = f"`{claim.metric}` = {_fmt(value)}" if value is not None else f"`{claim.metric}`: —"
-    over = claim.measured_over
-    criterion = f"{claim.comparison} {_fmt(threshold)}"
-    if claim.coverage_metric:
-        over += f"; `{claim.coverage_metric}` = {_fmt(_measured(metrics, claim.coverage_metric))}"
-        criterion += f", coverage >= {_fmt(floor)}"
-    if quick:
-        criterion += " (quick run)"
-    cells = (claim.section, claim.statement, claim.kind, measured, over, criterion, status,
-             _figure_link(results, claim.notebook, claim.figure))
-    return "| " + " | ".join(_cell(x) for x in cells) + " |", holds
-
-
-def _fact_row(fact: Fact, metrics: dict | None, results: Path) -> str:
-    """One markdown row of the set-up facts table."""
-    values = [(key, _measured(metrics, key)) for key in fact.metrics]
-    value = ", ".join(f"`{key}` = {_fmt(v)}" for key, v in values)
-    if fact.comparison:
-        state = {True: "as described", False: "**not as described**", None: "not measured"}[
-            _compare(values[0][1], fact.comparison, fact.threshold)]
-        value += f" ({fact.comparison} {_fmt(fact.threshold)}: {state})"
-    cells = (fact.section, fact.statement, value, fact.set_by, _figure_link(results, fact.notebook, fact.figure))
-    return "| " + " | ".join(_cell(x) for x in cells) + " |"
-
-
-def _claims_section(config: Config, metrics: dict, results: Path) -> list:
-    rows = [_claim_row(c, metrics.get(c.notebook), results) for c in config.claims]
-    held = sum(1 for _, holds in rows if holds)
-    failed = sum(1 for _, holds in rows if holds is False)
-    lines = [
-        f"## Measured claims ({len(rows)}: {held} hold, {failed} do not, {len(rows) - held - failed} not decided)",
-        "",
-        "Each claim is checked against ground truth by evaluation code (`vsrlib.evaluate`), never by the "
-        "observer's own flags. An accuracy claim names the fraction it was measured over and holds only "
-        "when that fraction meets its floor too. A quick run (the tests' mode) is checked against the "
-        "claim's quick criterion where it has one.",
-        "",
-        "| paper (section) | statement | kind | measured | measured over | criterion | holds | figure |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    lines += [row for row, _ in rows]
-    return lines + [""]
-
-
-def _facts_section(config: Config, metrics: dict, results: Path) -> list:
-    if not config.facts:
-        return []
-    lines = [
-        f"## Set-up facts ({len(config.facts)}; not claims)",
-        "",
-        "How the scene and the head were built, and figures fixed by the set-up (a search's cap): true by "
-        "construction, so they are shown with their values but are not evidence for the paper.",
-        "",
-        "| paper (section) | set-up fact | value | set by | figure |",
-        "|---|---|---|---|---|",
-    ]
-    lines += [_fact_row(f, metrics.get(f.notebook), results) for f in config.facts]
-    return lines + [""]
-
-
-def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Path) -> list:
-    lines = [f"### {name}", ""]
-    if spec.description:
-        lines += [spec.description, ""]
-    if not spec.present:
-        lines += [f"Not available yet: `{spec.path.name}` does not exist.", ""]
-        if m is None:
-            return lines
-    if m is None:
-        return lines + ["Not run yet (no `metrics.json`).", ""]
-    executed = folder / f"{name}.ipynb"
-    if executed.is_file():
-        # the executed notebook is a record of the run, written by `make reproduce` but not
-        # committed (its outputs carry timings), so it is named, not linked
-        lines += [f"Executed notebook: `{name}/{name}.ipynb` (written by `make reproduce`, not committed)", ""]
-        used = _parameters_used(executed)
-        if used:
-            lines += ["Parameters: " + ", ".join(f"`{k} = {v!r}`" for k, v in sorted(used.items())), ""]
-    figures = sorted(p.name for p in folder.glob("*.png"))
-    if figures:
-        lines += ["Figures: " + ", ".join(f"[{f}]({name}/{f})" for f in figures), ""]
-    lines += ["| metric | value |", "|---|---|"]
-    lines += [f"| `{k}` | {_cell(_fmt(v))} |" for k, v in _flatten(m)]
-    return lines + [""]
-
-
-def write_report(config: Config, results) -> Path:
-    """Write ``<results>/README.md``: the paper's claims beside the measured metrics.
-
-    Generated from each notebook's ``metrics.json`` and the config's claims and facts;
-    the only hand-typed text is the paper's statements (and section numbers). The
-    measured claims and the set-up facts are in separate tables.
-    """
-    results = Path(results)
-    metrics = {n: _read_metrics(results / n) for n in config.notebooks}
-    lines = [
-        "# Results: the paper's claims against this reproduction",
-        "",
-        "Generated by `python -m vsrlib reproduce` from each notebook's `metrics.json` and the claims in "
-        f"`{config.source.name}`; do not edit by hand. Paper: Abbott & Ahuja, \"Surface reconstruction by "
-        "dynamic integration of focus, camera vergence, and stereo\", ICCV 1988.",
-        "",
-    ]
-    lines += _claims_section(config, metrics, results)
-    lines += _facts_section(config, metrics, results)
-    lines += ["## Notebooks", ""]
-    for name, spec in config.notebooks.items():
-        lines += _notebook_section(name, spec, metrics[name], results / name)
-    path = results / "README.md"
-    results.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, "\n".join(lines) + "\n")
-    return path
 
 
 # ---------------------------------------------------------------------------- CLI
