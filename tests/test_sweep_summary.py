@@ -67,14 +67,15 @@ def table():
     return table_frame(lab_records())
 
 
-def test_the_engine_table_has_repeated_names_and_tidy_table_keeps_one(table, tmp_path):
-    """The reconstruct stage's ``fixations`` and ``mode`` figures repeat the parameters' names."""
-    assert table.columns.duplicated().any()
+def test_a_figure_named_like_a_parameter_gets_the_suffix_run(table, tmp_path):
+    """The reconstruct stage's ``fixations`` and ``mode`` figures would repeat the parameters' names."""
+    assert not table.columns.duplicated().any()
+    assert {"fixations_run", "mode_run"} <= set(table.columns)
     path = tmp_path / "table.csv"
     table.to_csv(path, index=False)
-    assert "fixations.1" in pd.read_csv(path).columns          # how pandas reads the second copy
     for frame in (ss.tidy_table(table), ss.read_sweep_table(path)):
-        assert not frame.columns.duplicated().any() and "fixations.1" not in frame.columns
+        assert not frame.columns.duplicated().any()
+        assert (frame.loc[frame["stage"] == "reconstruct", "fixations"] == 6).all()
         assert set(frame["scene_name"]) == {"lab", "corridor"}
         lab = frame[(frame["scene_name"] == "lab") & (frame["noise_sigma"] == 1.0) & ~frame["quick"]]
         assert lab.sort_values("seed")["all_fixations_succeeded"].tolist() == [True, True, False, True, True]
@@ -262,3 +263,12 @@ def test_stage_failures_bars_are_the_shares():
     widths = sorted(p.get_width() for p in fig.axes[0].patches)
     assert widths == pytest.approx([0.0, 0.0, 0.5, 0.5])     # first fixation failed, a fixation failed
     assert fig.axes[0].get_yticklabels()[0].get_text() == "lab / paper (2)"
+
+
+def test_a_run_that_stops_early_has_not_made_its_fixations():
+    """Two successful fixations of the six asked for ("no target left") is not "every fixation succeeded"."""
+    early = recon(0, successful_fixations=2, fixations=2, stop_reason="no target left: ...")
+    quick = recon(1, quick=True, successful_fixations=2, fixations=2)
+    frame = ss.tidy_table(table_frame([early, quick]))
+    assert frame["fixations_requested"].tolist() == [6, 2]
+    assert frame["all_fixations_succeeded"].tolist() == [False, True]

@@ -66,12 +66,12 @@ def _bool_like(column: pd.Series) -> pd.Series:
 def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
     """The sweep's table with one column per name, scene names and bool figures.
 
-    A figure that has a parameter's name (``fixations``, ``mode`` of the reconstruct
-    stage) is written twice by the sweep; the copies hold the same values, so one is kept
-    (pandas reads the second copy of a CSV as ``<name>.1``). Added: ``scene_name`` (the
-    scene file's stem) and, where the table has the reconstruct stage's figures,
-    ``all_fixations_succeeded`` (``successful_fixations == fixations``, blank where either
-    is). True/False text becomes bools.
+    Added: ``scene_name`` (the scene file's stem) and, where the table has the reconstruct
+    stage's figures, ``fixations_requested`` (the task's ``fixations``; 2 for a quick task,
+    as the stage runs it) and ``all_fixations_succeeded`` (``successful_fixations ==
+    fixations_requested``: the run made every fixation it was asked for, and each succeeded;
+    blank where either is). True/False text becomes bools. (A table of the first engine,
+    whose figures ``fixations`` and ``mode`` repeated the parameters' names, keeps one copy.)
 
     Parameters
     ----------
@@ -93,7 +93,8 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
     if table.attrs.get(_TIDY):
         return table
     frame = table.loc[:, ~table.columns.duplicated()].copy()
-    frame = frame.drop(columns=[c for c in ("scene_name", "all_fixations_succeeded") if c in frame.columns])
+    frame = frame.drop(columns=[c for c in ("scene_name", "all_fixations_succeeded", "fixations_requested")
+                                if c in frame.columns])
     mangled = [c for c in frame.columns if c.endswith(".1") and c[:-2] in _PARAMETERS]
     frame = frame.drop(columns=mangled)
     missing = [c for c in _PARAMETERS if c not in frame.columns]
@@ -105,10 +106,12 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
             frame[column] = _bool_like(frame[column])
     frame["scene_name"] = [Path(str(s)).stem if isinstance(s, str) and s else "" for s in frame["scene"]]
     frame["quick"] = frame["quick"].map(lambda v: bool(v) if not pd.isna(v) else False)
-    if {"successful_fixations", "fixations"} <= set(frame.columns):
-        done, tried = _numbers(frame, "successful_fixations"), _numbers(frame, "fixations")
+    if "successful_fixations" in frame.columns:
+        asked = _numbers(frame, "fixations")
+        frame["fixations_requested"] = np.where(frame["quick"].to_numpy(bool), np.minimum(asked, 2), asked)
+        done, asked = _numbers(frame, "successful_fixations"), frame["fixations_requested"].to_numpy(float)
         frame["all_fixations_succeeded"] = [bool(d == t) if np.isfinite(d) and np.isfinite(t) else math.nan
-                                            for d, t in zip(done, tried)]
+                                            for d, t in zip(done, asked)]
     frame.attrs[_TIDY] = True
     return frame
 
@@ -240,10 +243,10 @@ def _group_summary(rows: pd.DataFrame) -> dict:
         worst, seed = _worst(values, seeds, high_is_bad=high_is_bad)
         out.update({f"{column}_median": _median(values), f"{column}_worst": worst, f"{column}_worst_seed": seed})
     out["no_map_seeds"] = int(np.sum(~np.isfinite(_numbers(rows, "field_mean_abs_rel_error"))))
-    for column in ("field_gross_error_fraction", "mapped_fraction", "successful_fixations", "fixations"):
+    for column in ("field_gross_error_fraction", "mapped_fraction", "successful_fixations", "fixations_run"):
         out[f"{column}_median"] = _median(_numbers(rows, column))
-    done, tried = _numbers(rows, "successful_fixations"), _numbers(rows, "fixations")
-    out["all_fixations_succeeded"] = float(np.mean(done == tried)) if len(rows) else math.nan
+    done, asked = _numbers(rows, "successful_fixations"), _numbers(rows, "fixations_requested")
+    out["all_fixations_succeeded"] = float(np.mean(done == asked)) if len(rows) else math.nan
     return out
 
 
@@ -268,8 +271,9 @@ def seed_summary(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool |
         ``_worst`` (lowest coverage, highest error) and its ``_worst_seed``;
         ``no_map_seeds`` (seeds without a map cell in the field, left out of the error's
         median); the medians of ``field_gross_error_fraction``, ``mapped_fraction``,
-        ``successful_fixations`` and ``fixations`` (fixations tried); and
-        ``all_fixations_succeeded``, the share of seeds whose every fixation succeeded.
+        ``successful_fixations`` and ``fixations_run`` (fixations tried); and
+        ``all_fixations_succeeded``, the share of seeds that made every fixation asked for,
+        each successful.
     """
     rows = select_rows(tidy_table(table), stage="reconstruct", noise_sigma=noise_sigma, quick=quick)
     records = []
@@ -285,7 +289,7 @@ def seed_summary(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool |
 
 
 SEED_COLUMNS = ("coverage", "field_mean_abs_rel_error", "field_gross_error_fraction", "mapped_fraction",
-                "successful_fixations", "fixations", "stop_reason")
+                "successful_fixations", "fixations_run", "stop_reason")
 """The per-seed figures of :func:`seed_rows`."""
 
 
@@ -371,7 +375,7 @@ def _failure_row(rows: pd.DataFrame, failed: int) -> dict:
             "first_fixation_failed": float(np.mean([v is not True for v in success])) if n else math.nan,
             "first_patch_empty": float(np.mean(~(patch > 0))) if n else math.nan,
             "all_fixations_succeeded": float(np.mean(_numbers(rows, "successful_fixations")
-                                                     == _numbers(rows, "fixations"))) if n else math.nan,
+                                                     == _numbers(rows, "fixations_requested"))) if n else math.nan,
             "stop_reasons": "; ".join(f"{k}: {v}" for k, v in sorted(stops.items(), key=lambda kv: (-kv[1], kv[0])))}
 
 

@@ -40,7 +40,7 @@ FIXATIONS_CLAIM = SimpleNamespace(
     statement="every fixation of the run succeeded", metric="all_fixations_succeeded", comparison="==",
     threshold=True, coverage_min=None, quick={},
     sweep={"stage": "reconstruct", "column": "all_fixations_succeeded", "gallery_modes": ["paper", "full_grid"]})
-"""The any-scene check that is not a claim of the config: ``successful_fixations == fixations``."""
+"""The any-scene check that is not a claim of the config: ``successful_fixations == fixations_requested``."""
 
 
 def _lookup(metrics: dict, key: str):

@@ -8,7 +8,7 @@ atomically):
 
 * ``table.csv``: one row per finished task of the configuration, in its order; the
   task's id and parameters, then its figures (the ``metrics.json`` names, nested names
-  joined by dots). No timing is in it: the same tasks give the same bytes.
+  joined by dots; a figure named like a parameter gets the suffix ``_run``). No timing is in it: the same tasks give the same bytes.
 * ``failures.csv``: the tasks that failed, with their parameters and traceback.
 * ``timings.csv``: seconds and worker of every finished task (not figures).
 * ``rows.jsonl`` again, sorted by the configuration's order, keeping only its tasks.
@@ -65,11 +65,21 @@ class SweepStore:
             os.fsync(fh.fileno())
 
 
+def _figure_name(name: str) -> str:
+    """A figure named like a parameter (the reconstruct stage's ``fixations`` and ``mode``: what the
+    run did) is written as ``<name>_run``, so the parameter (what the task asked for) is kept."""
+    return f"{name}_run" if name in PARAMETER_COLUMNS or name == "task_id" else name
+
+
 def table_frame(records: list) -> pd.DataFrame:
-    """The tidy table of ok records: ``task_id``, the parameters, then the figures (sorted names)."""
-    rows = [{"task_id": r["task_id"], **{k: r["task"].get(k) for k in PARAMETER_COLUMNS}, **r["row"]}
-            for r in records if r["status"] == "ok"]
-    figures = sorted({k for r in records if r["status"] == "ok" for k in r["row"]})
+    """The tidy table of ok records: ``task_id``, the parameters, then the figures (sorted names).
+
+    A figure with a parameter's name gets the suffix ``_run`` (``fixations_run``: the
+    fixations the run made; the ``fixations`` column is the number asked for).
+    """
+    rows = [{"task_id": r["task_id"], **{k: r["task"].get(k) for k in PARAMETER_COLUMNS},
+             **{_figure_name(k): v for k, v in r["row"].items()}} for r in records if r["status"] == "ok"]
+    figures = sorted({_figure_name(k) for r in records if r["status"] == "ok" for k in r["row"]})
     return _typed(pd.DataFrame(rows, columns=["task_id", *PARAMETER_COLUMNS, *figures]))
 
 
