@@ -37,7 +37,7 @@ __all__ = ["COMPARISONS", "FIXATIONS_CLAIM", "claim_criterion", "evaluate_claim"
            "sweep_claim_counts", "gallery_claim_counts", "gallery_limits", "write_report"]
 
 FIXATIONS_CLAIM = SimpleNamespace(
-    statement="every fixation of the run succeeded", metric="all_fixations_succeeded", comparison="==",
+    statement="the run made every fixation it was asked for, each successful", metric="all_fixations_succeeded", comparison="==",
     threshold=True, coverage_min=None, quick={},
     sweep={"stage": "reconstruct", "column": "all_fixations_succeeded", "gallery_modes": ["paper", "full_grid"]})
 """The any-scene check that is not a claim of the config: ``successful_fixations == fixations_requested``."""
