@@ -81,9 +81,20 @@ def surface_truth(local_surface, truth) -> dict:
         within 25 deg of the optical axis), ``stereo_visible`` (H, W) bool (the
         surface point lies inside the right image and the right camera sees it,
         within 1% of its depth).
+
+    Notes
+    -----
+    For verged stereo (``local_surface.rectification`` set) the left image is the
+    rectified one: the truth is ray cast through the rectified left camera's pixels
+    (``local_surface.left_cam2home``), and ``stereo_visible`` also asks that both
+    rectified pixels be real ones (:attr:`~vsrlib.observer.estimate.verged.Rectification.valid_left`,
+    ``valid_right``) and the point lie inside the rectified right image.
     """
     gt = _ground_truth(truth)
     ls = _check_surface(local_surface)
+    rect = getattr(ls, "rectification", None)
+    if rect is not None:
+        return _rectified_truth(ls, gt, rect)
     state = ls.state
     H, W = ls.valid.shape
     maps = gt.maps("left", state)
@@ -120,6 +131,45 @@ def surface_truth(local_surface, truth) -> dict:
     return {"depth": depth, "disparity": disparity, "object_id": maps["object_id"].astype(int),
             "object_names": list(gt.scene.object_names), "points_home": P_home,
             "front_facing": front_facing, "stereo_visible": inside & seen}
+
+
+def _rectified_truth(ls, gt, rect) -> dict:
+    """:func:`surface_truth` of a verged surface: the rectified left camera's rays, the verged right camera."""
+    state = ls.state
+    H, W = ls.valid.shape
+    f_px = focal_length_px(state.zoom)
+    left2home = np.asarray(ls.left_cam2home, float)
+    rows, cols = np.mgrid[0:H, 0:W]
+    d_cam = pixel_directions(state.zoom, rows, cols)
+    d_unit = d_cam / np.linalg.norm(d_cam, axis=-1, keepdims=True)
+    d_home = rotate_vectors(left2home, d_unit.reshape(-1, 3))
+    hits = gt.raycast(left2home[:3, 3], d_home)
+    depth = (hits.t * d_unit.reshape(-1, 3)[:, 2]).reshape(H, W)
+    object_id = hits.object_id.astype(int).reshape(H, W)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        disparity = np.where(np.isfinite(depth) & (depth > 0), f_px * BASELINE_M / depth, np.nan)
+        facing = np.abs(hits.normal @ left2home[:3, 2]) >= FRONT_FACING_COS
+    front_facing = (facing & (hits.object_id >= 0)).reshape(H, W)
+    P_home = transform_points(left2home, d_cam * np.where(np.isfinite(depth), depth, np.nan)[..., None])
+    # seen by the right camera: in its own image and not hidden there, and a real pixel of both rectified images
+    P_right = transform_points(invert_transform(camera2home(state, "right")), P_home)
+    P_rect_right = transform_points(invert_transform(rect.rect_right2home), P_home)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        col_r = P_right[..., 0] / P_right[..., 2] * f_px + PRINCIPAL_POINT[0]
+        row_r = P_right[..., 1] / P_right[..., 2] * f_px + PRINCIPAL_POINT[1]
+        col_rr = P_rect_right[..., 0] / P_rect_right[..., 2] * f_px + PRINCIPAL_POINT[0]
+        inside = (P_right[..., 2] > 0) & (col_r >= -0.5) & (col_r < W - 0.5) & (row_r >= -0.5) & (row_r < H - 0.5)
+        inside &= (P_rect_right[..., 2] > 0) & (col_rr >= -0.5) & (col_rr < W - 0.5)
+    depth_right = gt.depth_map("right", state)
+    ri = np.clip(np.rint(np.nan_to_num(row_r)), 0, H - 1).astype(int)
+    ci = np.clip(np.rint(np.nan_to_num(col_r)), 0, W - 1).astype(int)
+    cri = np.clip(np.rint(np.nan_to_num(col_rr)), 0, W - 1).astype(int)
+    with np.errstate(invalid="ignore"):
+        seen = np.abs(depth_right[ri, ci] - P_right[..., 2]) <= 0.01 * P_right[..., 2]
+    real = rect.valid_left & rect.valid_right[rows, cri]
+    return {"depth": depth, "disparity": disparity, "object_id": object_id,
+            "object_names": list(gt.scene.object_names), "points_home": P_home,
+            "front_facing": front_facing, "stereo_visible": inside & seen & real}
 
 
 def object_mask(truth_maps: dict, name: str) -> np.ndarray:

@@ -996,6 +996,10 @@ def _check_stereo_options(stereo_options) -> dict:
     for key in ("fixation_point_home", "mode"):
         if key in stereo_options:
             raise ValueError(f"stereo_options must not set {key!r}: reconstruct sets it")
+    reset = stereo_options.get("vergence_reset", True)
+    if not isinstance(reset, (bool, np.bool_)):
+        raise ValueError(f"stereo_options['vergence_reset'] must be True (the paper's reset) or False (verged "
+                         f"stereo), got {reset!r}")
     # no step of the loop reads the right image's focus grid (the paper derives it, Section
     # 6.3, but its rules use the left one), and it costs a sweep of full frames per fixation
     return {"right_grid": False, **stereo_options}
@@ -1087,7 +1091,8 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     fixation_options : dict, optional
         Passed to :func:`vsrlib.observer.fixate.fixation.fixate` (e.g. ``focus_options``).
     stereo_options : dict, optional
-        Passed to :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (e.g. ``half_width``);
+        Passed to :func:`vsrlib.observer.estimate.stereo.estimate_local_surface` (e.g. ``half_width``;
+        ``{"vergence_reset": False}`` for verged stereo, the paper's future work of Section 6.2);
         ``right_grid`` defaults to False here: no step of the loop reads the right
         image's focus grid, and it costs 11 full frames per fixation.
     progress : bool

@@ -8,6 +8,11 @@ depth, and :func:`match_pair` (prior, seeded matcher, points in the left camera 
 home frames). :func:`reseed` matches the same pair again with other seeds, grabbing
 nothing (the frontal plane of Figure 11 on the pair of Figure 8).
 
+``vergence_reset=False`` (an extension: the paper's future work, Section 6.2) keeps the
+vergence the fixation left, measures the focus grid there and matches the verged pair
+after rectifying it from the head's own geometry (:mod:`vsrlib.observer.estimate.verged`,
+:func:`match_rectified`); the paper's reset stays the default.
+
 References
 ----------
 .. [1] A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic integration of
@@ -23,7 +28,7 @@ import numpy as np
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
 from vsrlib.common.transforms import invert_transform, transform_points
-from vsrlib.common.validate import check_number, check_point3
+from vsrlib.common.validate import SIDES, check_number, check_point3
 from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.observer.cues.matching.result import check_pair
 from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
@@ -32,13 +37,24 @@ from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_
                                                        match_hypotheses)
 from vsrlib.observer.estimate.seeds import (SeedGrid, frontal_seeds, full_grid_seeds, grid_cell_of, paper_seeds,
                                             prior_disparity)
+from vsrlib.observer.estimate.verged import (Rectification, drop_unseen_matches, fixation_cell_by_focus, matchable,
+                                             rectified_cell_disparity, rectified_points, rectify_from_head,
+                                             rectify_pair, to_rectified)
 
-__all__ = ["LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "reseed", "estimate_local_surface"]
+__all__ = ["LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "match_rectified", "reseed",
+           "estimate_local_surface"]
 
 
 @dataclass
 class LocalSurface:
     """A local surface patch from one fixation (Section 5 step 3).
+
+    The "parallel pair" below is the pair grabbed at vergence zero (the paper's reset,
+    ``rectification`` None) or, for verged stereo, the rectified verged pair
+    (``rectification`` set): its images, disparity, prior, ``P_left``,
+    ``left_cam2home`` and fixation pixel and depth are then those of the rectified left
+    camera (:mod:`vsrlib.observer.estimate.verged`), while ``seeds``, the focus grids and
+    ``fixation_cell`` stay in the left camera's own image.
 
     Attributes
     ----------
@@ -60,7 +76,7 @@ class LocalSurface:
     left_cam2home : (4, 4) ndarray
         Pose of the left camera when the pair was grabbed.
     state : HeadState
-        Head state of the pair (vergence zero).
+        Head state of the pair (vergence zero after the paper's reset).
     frames : int
         Frames grabbed for this patch (grids and pair).
     fixation_depth_m : float or None, m
@@ -71,6 +87,9 @@ class LocalSurface:
         Search half-width about each pixel's prior.
     fixation_pixel : (float, float) or None, px
         (row, col) of the fixation point in the left image of the parallel pair.
+    rectification : Rectification or None
+        For verged stereo: the rectification of the pair (its maps, valid masks and
+        poses); None for the paper's parallel pair.
     """
 
     disparity: np.ndarray
@@ -91,6 +110,7 @@ class LocalSurface:
     match: object = None
     half_width: int = 6
     fixation_pixel: tuple | None = None
+    rectification: Rectification | None = None
 
     @property
     def valid_fraction(self) -> float:
@@ -204,6 +224,83 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     return prior, result, P_left, P_home
 
 
+def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_width: int = 6,
+                    backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",)):
+    """Seeded matching of a rectified verged pair: seeds -> rectified prior -> disparity -> points.
+
+    The counterpart of :func:`match_pair` for verged stereo. The seeds are cells of the
+    left camera's own image (the focus grid at the verged pose): each cell's depth
+    becomes a rectified disparity at its centre ray
+    (:func:`vsrlib.observer.estimate.verged.rectified_cell_disparity`), the hypotheses'
+    per-pixel priors are made in the left image as in the parallel case
+    (:func:`vsrlib.observer.estimate.seed_hypotheses.hypothesis_priors`) and carried into
+    the rectified image pixel by pixel (:func:`vsrlib.observer.estimate.verged.to_rectified`).
+    Only pixels away from invalid (invented) pixels in both images are seeded
+    (:func:`vsrlib.observer.estimate.verged.matchable`), the same matcher runs, and a match
+    whose right pixel is not a real one is dropped
+    (:func:`vsrlib.observer.estimate.verged.drop_unseen_matches`).
+
+    Parameters
+    ----------
+    left, right : (H, W) uint8 ndarray
+        The rectified pair (:func:`vsrlib.observer.estimate.verged.rectify_pair`).
+    seeds : SeedGrid
+        Cells of the left camera's own image; depths along its own optical axis.
+    rect : Rectification
+    half_width, backend, matcher_options, hypotheses
+        As in :func:`match_pair`.
+
+    Returns
+    -------
+    prior : (H, W) float ndarray, px
+        The cells' own seeds in the rectified left image (NaN where not matchable).
+    result : MatchResult
+    P_left, P_home : (H, W, 3) float ndarray, m
+        Points in the rectified left camera frame and in home.
+
+    Raises
+    ------
+    ValueError
+        As :func:`match_pair`; no matchable seeded pixel.
+    TypeError
+        ``seeds`` is not a SeedGrid, ``rect`` not a Rectification.
+
+    References
+    ----------
+    .. [1] Abbott & Ahuja, ICCV 1988, Section 5 step 3.2 and Section 6.2.
+    """
+    if not isinstance(seeds, SeedGrid):
+        raise TypeError(f"seeds must be a SeedGrid, got {type(seeds).__name__}")
+    if not isinstance(rect, Rectification):
+        raise TypeError(f"rect must be a vsrlib.observer.estimate.verged.Rectification, got {type(rect).__name__}")
+    left, right = check_pair(left, right)
+    hypotheses = check_hypotheses(hypotheses)
+    cell_disparity = rectified_cell_disparity(np.where(seeds.mask, seeds.depth_m, np.nan), rect)
+    seeded = seeds.mask & np.isfinite(cell_disparity)
+    names = hypotheses if "cell" in hypotheses else ("cell", *hypotheses)
+    priors = hypothesis_priors(cell_disparity, seeded, image_shape=left.shape, hypotheses=names)
+    priors = {name: to_rectified(prior, rect) for name, prior in priors.items()}
+    priors = {name: np.where(matchable(prior, rect), prior, np.nan) for name, prior in priors.items()}
+    options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
+    if hypotheses == ("cell",):
+        prior = priors["cell"]
+        result = match_seeded(left, right, prior, half_width=half_width, mask=np.isfinite(prior), backend=backend,
+                              **options)
+    else:
+        used = {name: priors[name] for name in hypotheses}
+        allowed = np.any([np.isfinite(p) for p in used.values()], axis=0)
+        if not allowed.any():
+            raise ValueError("mask is empty: no seeded pixel of the rectified pair lies inside both images, "
+                             "so there is nothing to match")
+        result, _ = match_hypotheses(left, right, used, half_width=half_width, mask=allowed, backend=backend,
+                                     **options)
+    keep = drop_unseen_matches(result.disparity, rect)
+    result.disparity = np.where(keep, result.disparity, np.nan).astype(np.float32)
+    result.valid = result.valid & keep
+    P_left, P_home = rectified_points(result.disparity, rect)
+    return priors["cell"], result, P_left, P_home
+
+
 def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | None = None,
            backend: str | None = None, matcher_options: dict | None = None, hypotheses=None) -> LocalSurface:
     """The same stereo pair matched again with other seeds (no frames grabbed).
@@ -231,7 +328,9 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     -------
     LocalSurface
         With the new seeds; ``frames`` is 0 (nothing was grabbed) and the focus
-        grids are those of ``local_surface``.
+        grids are those of ``local_surface``. A verged surface is matched again in its
+        rectified frame (:func:`match_rectified`; the seeds are cells of the left
+        camera's own image).
     """
     if not isinstance(local_surface, LocalSurface):
         raise TypeError(f"local_surface must be a LocalSurface, got {type(local_surface).__name__}")
@@ -240,14 +339,20 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
         backend = local_surface.match.backend if local_surface.match is not None else "opencv"
     if hypotheses is None:
         hypotheses = _default_hypotheses(seeds.mode)
-    prior, result, P_left, P_home = match_pair(
-        local_surface.left, local_surface.right, seeds, zoom_m=local_surface.state.zoom,
-        left_cam2home=local_surface.left_cam2home, half_width=half_width, backend=backend,
-        matcher_options=matcher_options, hypotheses=hypotheses)
+    rect = local_surface.rectification
+    if rect is None:
+        prior, result, P_left, P_home = match_pair(
+            local_surface.left, local_surface.right, seeds, zoom_m=local_surface.state.zoom,
+            left_cam2home=local_surface.left_cam2home, half_width=half_width, backend=backend,
+            matcher_options=matcher_options, hypotheses=hypotheses)
+    else:
+        prior, result, P_left, P_home = match_rectified(
+            local_surface.left, local_surface.right, seeds, rect, half_width=half_width, backend=backend,
+            matcher_options=matcher_options, hypotheses=hypotheses)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, local_surface.grid_left,
                         local_surface.grid_right, local_surface.fixation_cell, local_surface.left,
                         local_surface.right, local_surface.left_cam2home, local_surface.state, 0,
-                        local_surface.fixation_depth_m, result, half_width, local_surface.fixation_pixel)
+                        local_surface.fixation_depth_m, result, half_width, local_surface.fixation_pixel, rect)
 
 
 def estimate_local_surface(device, calibration, *, fixation_point_home=None, mode: str = "paper",
@@ -255,7 +360,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                            grid=(10, 10), half_width: int = 6, relative_width: float = 0.05,
                            min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "opencv",
                            matcher_options: dict | None = None, hypotheses=None,
-                           right_grid: bool | None = None) -> LocalSurface:
+                           right_grid: bool | None = None, vergence_reset: bool = True) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
     The head must be fixated (see :func:`vsrlib.observer.fixate.fixation.fixate`). The vergence is
@@ -308,21 +413,41 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         Also derive the right image's focus grid. Default: True in the "paper" mode (the
         paper derives both grids, Section 6.3), False otherwise: no seed rule here reads
         it, and it costs a sweep of full frames (11 at 17.5 mm).
+    vergence_reset : bool
+        True (the paper, Section 6.2): the vergence goes to zero and stereo runs on the
+        parallel pair grabbed there. False (verged stereo, the paper's future work): the
+        vergence stays where the fixation left it; the focus grids are measured at that
+        verged pose, so their cells lie in each camera's own image and their depths
+        along its own axis; each lens is focused at the fixation point's depth along
+        its own axis (the fixation's own setting, so after a fixation no focus step
+        changes but for the grid's sweep); the pair grabbed there is rectified from the
+        head's geometry (:func:`vsrlib.observer.estimate.verged.rectify_from_head`), the
+        grid's cells are carried into it and the same matcher runs
+        (:func:`match_rectified`). It saves the vergence motor move of the reset and
+        the pair re-grabbed at zero vergence is the verged pair itself; it does *not*
+        save frames on this head: fixation grabs no 17.5 mm pair, so one pair is grabbed
+        in either mode (frames: the grids' sweeps + 2 in both). The rectified pair loses
+        the columns the verged cameras do not see (78 of the left image at the lab's
+        first fixation, 3.2 deg per camera), which lie where a parallel pair has no
+        match either.
 
     Returns
     -------
     LocalSurface
-        ``grid_right`` is None when the right grid was not derived.
+        ``grid_right`` is None when the right grid was not derived; ``rectification``
+        is set for verged stereo (see :class:`LocalSurface` for its frames).
 
     Raises
     ------
     ValueError
         Unknown mode; the paper mode without a fixation point in the left image;
-        a fixation point behind the camera; a bad frontal depth or uniform disparity.
+        a fixation point behind the camera; a bad frontal depth or uniform disparity;
+        ``vergence_reset`` not a bool.
 
     References
     ----------
-    .. [1] Abbott & Ahuja, ICCV 1988, Section 5 step 3, Section 6.2 (parallel axes) and
+    .. [1] Abbott & Ahuja, ICCV 1988, Section 5 step 3, Section 6.2 (parallel axes, and
+       the stereo module "being modified to accept nonzero vergence angles") and
        Section 6.3 (the grid rule, Figures 8 and 11).
     """
 
@@ -331,6 +456,17 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     hypotheses = check_hypotheses(_default_hypotheses(mode) if hypotheses is None else hypotheses)
     if right_grid is None:
         right_grid = mode == "paper"
+    if not isinstance(vergence_reset, (bool, np.bool_)):
+        raise ValueError(f"vergence_reset must be True (the paper's reset) or False (verged stereo), "
+                         f"got {vergence_reset!r}")
+    if not vergence_reset:
+        seed_options = {"relative_width": relative_width, "min_confidence": min_confidence,
+                        "frontal_depth_m": frontal_depth_m, "uniform_disparity_px": uniform_disparity_px}
+        match_options = {"half_width": half_width, "backend": backend, "matcher_options": matcher_options,
+                         "hypotheses": hypotheses}
+        return _estimate_verged(device, calibration, fixation_point_home=fixation_point_home, mode=mode, grid=grid,
+                                zoom_m=zoom_m, right_grid=right_grid, seed_options=seed_options,
+                                match_options=match_options)
     frames0 = device.frames_grabbed
     device.move(vergence=0.0, zoom=zoom_m)
     state = device.state
@@ -406,6 +542,68 @@ def _grab_focused_pair(device, calibration, focus_depth_m):
     state = device.state
     step = int(np.clip(round(float(calibration.at(state.zoom).step_for(focus_depth_m))), 0, FOCUS_STEPS))
     device.move(focus=step)
+    state = device.state
+    left, right = device.grab_pair()
+    return left, right, state
+
+
+def _estimate_verged(device, calibration, *, fixation_point_home, mode, grid, zoom_m, right_grid, seed_options,
+                     match_options) -> LocalSurface:
+    """Step 3 on the verged pair (``vergence_reset=False`` of :func:`estimate_local_surface`)."""
+    frames0 = device.frames_grabbed
+    device.move(zoom=zoom_m)                       # no vergence move: the pose the fixation left
+    state = device.state
+    rect = rectify_from_head(state)
+    f_px = focal_length_px(state.zoom)
+    shape = (device.sensor_px, device.sensor_px)
+    fixation_cell = fixation_depth = None
+    if fixation_point_home is not None:
+        fixation_depth, pixel, fixation_cell = _fixation_in_left(fixation_point_home, rect.left_cam2home, f_px, shape,
+                                                                 grid)
+    if mode == "paper" and fixation_cell is None:
+        raise ValueError(f"the paper mode needs fixation_point_home inside the left image; "
+                         f"{np.asarray(fixation_point_home).tolist()} projects outside it")
+    grid_left = grid_right = None
+    if mode in ("paper", "full_grid"):
+        grid_left = focus_grid(device, "left", calibration, grid=grid)
+        if right_grid:
+            grid_right = focus_grid(device, "right", calibration, grid=grid)
+        if fixation_cell is not None:
+            fixation_cell = fixation_cell_by_focus(pixel, grid_left.depth_m, fixation_depth, image_shape=shape)
+    uniform = seed_options["uniform_disparity_px"]
+    uniform_depth_m = f_px * BASELINE_M / float(uniform) if mode == "uniform" else None
+    seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
+                            relative_width=seed_options["relative_width"],
+                            min_confidence=seed_options["min_confidence"],
+                            frontal_depth_m=seed_options["frontal_depth_m"], uniform_depth_m=uniform_depth_m)
+    left, right, state = _grab_verged_pair(device, calibration, fixation_point_home, seeds)
+    left, right = rectify_pair(left, right, rect)
+    prior, result, P_left, P_home = match_rectified(left, right, seeds, rect, **match_options)
+    depth_rect = pixel_rect = None
+    if fixation_point_home is not None:
+        depth_rect, pixel_rect, _ = _fixation_in_left(fixation_point_home, rect.rect_left2home, f_px, shape, grid)
+    return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
+                        fixation_cell, left, right, rect.rect_left2home, state, device.frames_grabbed - frames0,
+                        depth_rect, result, int(match_options["half_width"]), pixel_rect, rect)
+
+
+def _grab_verged_pair(device, calibration, fixation_point_home, seeds):
+    """Each lens focused at the fixation point's depth along its own axis, then one pair grabbed.
+
+    Without a fixation point both lenses focus at the seeds' median depth. Returns the
+    left and right images (the cameras' own, unrectified) and the head state they were
+    grabbed in.
+    """
+    state = device.state
+    lens = calibration.at(state.zoom)
+    if fixation_point_home is None:
+        depths = {side: float(np.nanmedian(seeds.depth_m)) for side in SIDES}
+    else:
+        P = check_point3("fixation_point_home", fixation_point_home)
+        depths = {side: float(transform_points(invert_transform(camera2home(state, side)), P)[2]) for side in SIDES}
+    steps = {f"focus_{side}": int(np.clip(round(float(lens.step_for(depths[side]))), 0, FOCUS_STEPS))
+             for side in SIDES}
+    device.move(**steps)
     state = device.state
     left, right = device.grab_pair()
     return left, right, state
