@@ -253,3 +253,15 @@ def test_reseeding_a_verged_pair_stays_in_its_frame(lab_both):
     errors = evaluate_stereo.patch_errors(full, world, truth_maps=truth)
     assert errors["valid_fraction"] > 0.5 and errors["mean_abs_rel_error"] < 2e-2
     assert not full.valid[~ls.rectification.valid_left].any()
+
+
+def test_verged_frontal_mode_grabs_one_pair_and_keeps_the_vergence(lab_world):
+    cal = LensCalibration.load(CALIBRATION)
+    device = lab_world.device
+    device.set_state(FIXATED)
+    ls = stereo.estimate_local_surface(device, cal, mode="frontal", frontal_depth_m=2.9, vergence_reset=False)
+    assert ls.frames == 2 and ls.grid_left is None and ls.rectification is not None
+    assert ls.state.vergence_left_steps == FIXATED.vergence_left_steps == ls.state.vergence_right_steps
+    # no fixation point: both lenses at the seeds' depth
+    assert ls.state.focus_left == ls.state.focus_right == round(float(cal.at(ZOOM).step_for(2.9)))
+    assert ls.valid.any() and not ls.valid[~ls.rectification.valid_left].any()
