@@ -100,6 +100,14 @@ def test_parallel_rows_equal_serial_rows(tmp_path, serial_reference, cluster):
     assert len(workers) == 2, "both workers should have taken tasks"
 
 
+def test_an_existing_cluster_is_used_by_its_address(tmp_path, serial_reference, cluster):
+    """``--scheduler ADDRESS``: the sweep connects to a running scheduler and leaves it running."""
+    config = load_sweep_config(_config(tmp_path, FOCUS4))
+    summary = run_sweep(config, scheduler=cluster.scheduler.address, progress=False, log=lambda _: None)
+    assert summary.ran == 4 and summary.tables["table"].read_bytes() == serial_reference
+    assert len(cluster.scheduler_info()["workers"]) == 2, "the cluster must still be there"
+
+
 def test_a_killed_worker_is_survived_with_the_same_table(tmp_path, serial_reference, cluster):
     config = load_sweep_config(_config(tmp_path, FOCUS4))
     killed = []
