@@ -246,3 +246,99 @@ def test_image_png_outlines_the_window():
     assert out.shape == (64, 64) and out[19, 25] == 255 and out[18, 25] == 0 and out[28, 28] == 100
     with pytest.raises(ValueError, match="8-bit grey image"):
         explore.image_png(np.zeros((4, 4, 3), np.uint8))
+
+
+# ------------------------------------------------------------------ live images: preview, then full
+
+
+def _decoded(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def test_a_slider_move_shows_the_preview_then_the_full_frames(explorer, world):
+    device = world.device
+    assert explorer.shown == "full" and "full" in explorer.image_labels["left"].value
+    assert all(explorer.controls[name].continuous_update for name in CONTROLS)   # a drag reports as it goes
+    labels, images = [], []
+
+    def seen(change):
+        labels.append(explorer.image_labels["left"].value)
+        images.append(change["new"])
+
+    explorer.images["left"].observe(seen, names="value")
+    frames, pixels = device.frames_grabbed, device.pixels_grabbed
+    explorer.controls["pan"].value = 6.0
+    # no event loop runs here: the preview, then at once the full frames
+    assert len(labels) == 2 and "preview 1/4" in labels[0] and "full" in labels[1]
+    assert explorer.shown == "full" and "full" in explorer.image_labels["right"].value
+    assert device.frames_grabbed == frames + 2 and device.pixels_grabbed == pixels + 2 * 512 * 512
+    # the preview was drawn at the sensor's size, one 4 x 4 block per preview pixel, and is the
+    # same picture as the full frame (see tests/test_render.py for the tolerance)
+    preview_png, full_png = _decoded(images[0]), _decoded(images[1])
+    assert preview_png.shape == full_png.shape == (512, 512)
+    left_preview = explorer.last_preview[0]
+    assert left_preview.shape == (128, 128)
+    r, c, h, w = explorer.window
+    away = np.ones((128, 128), bool)
+    away[(r - 2) // 4:(r + h + 2) // 4 + 1, (c - 2) // 4:(c + w + 2) // 4 + 1] = False   # the outline
+    assert np.array_equal(preview_png[::4, ::4][away], np.rint(left_preview)[away])
+    assert np.array_equal(preview_png[3::4, 3::4][away], np.rint(left_preview)[away])
+    blocks = explorer.last_pair[0].astype(float).reshape(128, 4, 128, 4).mean(axis=(1, 3))
+    assert np.abs(left_preview - blocks).mean() < 5.0
+    # the criterion is the full frame's
+    assert explorer.last_criteria["left"] == pytest.approx(explore.CRITERIA["tenengrad"](
+        explorer.last_pair[0][r:r + h, c:c + w]))
+    assert not explorer.errors
+
+
+def test_in_an_event_loop_the_full_frames_wait_until_the_slider_is_still(world, calibration):
+    """In JupyterLab the kernel's event loop runs: the preview answers each move, and one full
+    pair follows once the slider has been still for refine_delay_s (no timing is asserted:
+    the loop runs a timer before any later one)."""
+    import asyncio
+
+    explorer = ExploreHead(world.device, calibration, use_pyvista=False, refine_delay_s=0.05)
+    device = world.device
+
+    async def drag():
+        frames = device.frames_grabbed
+        for pan in (1.0, 1.5, 2.0):                 # three moves of one drag, no pause
+            explorer.controls["pan"].value = pan
+            assert explorer.shown == "preview 1/4"
+        assert device.frames_grabbed == frames       # previews only, so far
+        await asyncio.sleep(0.3)
+        assert explorer.shown == "full" and device.frames_grabbed == frames + 2   # one full pair
+        assert explorer.status_html.value.count("pan 2.000 deg") == 1
+
+    asyncio.run(drag())
+    assert not explorer.errors
+
+
+def test_without_a_preview_a_release_grabs_the_full_pair(world, calibration):
+    explorer = ExploreHead(world.device, calibration, use_pyvista=False, preview_decimation=None)
+    assert not any(explorer.controls[name].continuous_update for name in CONTROLS)
+    frames = world.device.frames_grabbed
+    explorer.controls["tilt"].value = -1.5
+    assert explorer.shown == "full" and explorer.last_preview is None
+    assert world.device.frames_grabbed == frames + 2
+
+
+def test_preview_options_are_checked(world, calibration):
+    with pytest.raises(ValueError, match=r"preview decimation must be one of \(2, 4, 8, 16\)"):
+        ExploreHead(world.device, calibration, preview_decimation=3)
+    with pytest.raises(ValueError, match=r"refine_delay_s must be a number of seconds in 0..10"):
+        ExploreHead(world.device, calibration, refine_delay_s=-1.0)
+    with pytest.raises(ValueError, match=r"preview_image needs a square preview whose side divides 512"):
+        explore.preview_image(np.zeros((100, 100)))
+
+
+def test_only_the_explorer_uses_previews():
+    """The preview is for people: no module of the observer calls grab_preview."""
+    from pathlib import Path
+
+    import vsrlib.observer
+
+    root = Path(vsrlib.observer.__file__).parent
+    users = [str(p.relative_to(root)) for p in root.rglob("*.py")
+             if "grab_preview" in p.read_text() and p.name != "device.py"]
+    assert users == []

@@ -307,18 +307,40 @@ def _show(driver, element) -> None:
     driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", element)
 
 
+# Records, every 20 ms, what the label over the left image says ("preview 1/4" or "full").
+WATCH_IMAGE_LABEL = """
+window.vsrShown = [];
+window.clearInterval(window.vsrWatch);
+window.vsrWatch = window.setInterval(() => {
+  const labels = [...document.querySelectorAll('.jp-NotebookPanel:not(.lm-mod-hidden) .widget-html small')]
+    .map(e => e.textContent.trim()).filter(t => t === 'full' || t.startsWith('preview'));
+  const shown = window.vsrShown;
+  if (labels.length && shown[shown.length - 1] !== labels[0]) shown.push(labels[0]);
+}, 20);
+"""
+
+
 def pan_by_typing(driver, name: str, left, degrees: float) -> None:
-    """Type a pan into the slider's readout (as a person can) and check the left image changed."""
+    """Type a pan into the slider's readout (as a person can) and check the left image changed:
+    first to the preview, then, once the kernel's event loop refines it, to the full frame."""
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
 
     _show(driver, left)
     before, src_before = element_pixels(left), left.get_attribute("src")
+    driver.execute_script(WATCH_IMAGE_LABEL)
     readout = _slider(driver, "pan (deg)").find_element(By.CSS_SELECTOR, ".widget-readout")
     readout.click()
     readout.send_keys(Keys.CONTROL, "a")
     readout.send_keys(f"{degrees:g}", Keys.ENTER)
     _wait(lambda: left.get_attribute("src") != src_before, 120, "a new left image", driver, name)
+
+    def preview_then_full():
+        shown = driver.execute_script("return window.vsrShown;")
+        return "preview 1/4" in shown and shown[-1] == "full" and shown.index("preview 1/4") < len(shown) - 1
+
+    _wait(preview_then_full, 120, "the preview, then the full frame", driver, name)
+    driver.execute_script("window.clearInterval(window.vsrWatch);")
     time.sleep(0.5)   # let the browser draw it
     _show(driver, left)
     after = element_pixels(left)

@@ -469,3 +469,90 @@ def test_world_parameters_are_checked(lab_scene):
         VirtualHead(lab_scene, seed=-1)
     with pytest.raises(ValueError, match="noise_sigma must be a number of grey levels"):
         VirtualHead(lab_scene, noise_sigma=-0.5)
+
+
+# ------------------------------------------------------------------ 9. previews (for people)
+def block_means(image, d):
+    """The d x d block means of a frame: what a sensor with d times the pitch would read."""
+    n = image.shape[0] // d
+    return np.asarray(image, float).reshape(n, d, n, d).mean(axis=(1, 3))
+
+
+PREVIEW_STATES = {
+    "rest, the wall in focus": dict(),
+    "panned and tilted": dict(pan=7 * DEG, tilt=-3 * DEG),
+    "near focus at f/1.4": dict(pan=-4 * DEG, focus=950),
+}
+# Mean absolute difference (grey levels) between a noise-free preview and the block means of
+# the noise-free full frame, measured on these states and on 105 mm f/2.8 and 50 mm f/8 ones:
+# at most 1.7 (d = 2), 2.4 (d = 4), 3.0 (d = 8); the bound is twice that. The difference is
+# the texture's pre-filter (a smooth low-pass for the wide pixel, not the box of the block
+# mean), the ray through the block's centre at object edges, and the occlusion layers, which
+# bin blur diameters on a scale that is not the same in block widths. A preview one preview
+# pixel off differs from the block means by 5 to 11 grey levels on these states.
+PREVIEW_MAD_BOUND = {2: 3.5, 4: 5.0, 8: 6.0}
+
+
+@pytest.mark.parametrize("label", list(PREVIEW_STATES))
+def test_preview_is_the_full_frame_on_a_coarser_pixel_grid(lab_scene, label):
+    world = VirtualHead(lab_scene, seed=4)
+    state = command(HeadState(), **PREVIEW_STATES[label])
+    full = world.render(state, "left", noise_sigma=0.0)
+    for d, bound in PREVIEW_MAD_BOUND.items():
+        preview = world.preview(state, "left", decimation=d, noise_sigma=0.0)
+        assert preview.shape == (512 // d, 512 // d) and preview.dtype == np.float64
+        assert 0.0 <= preview.min() and preview.max() <= 255.0
+        reference = block_means(full, d)
+        assert np.abs(preview - reference).mean() < bound, (label, d)
+        # the same exposure: the means agree far better than the pixels
+        assert abs(preview.mean() - reference.mean()) < 0.2 * bound, (label, d)
+        if d == 4:
+            # the bound is tight enough to see a preview one preview pixel off
+            assert np.abs(preview[:, 1:] - reference[:, :-1]).mean() > bound, label
+
+
+def test_preview_noise_is_that_of_a_block_mean(lab_scene):
+    """Read noise sigma per sensor pixel becomes sigma / d per preview pixel (the mean of d**2
+    independent pixels), drawn from the seed like a frame's."""
+    world = VirtualHead(lab_scene, seed=4, noise_sigma=4.0)
+    state = HeadState()
+    clean = world.preview(state, "right", decimation=4, noise_sigma=0.0)
+    noisy = world.preview(state, "right", decimation=4, noise_seed=12)
+    noise = noisy - clean
+    # 16384 samples: the standard deviation is known to 0.6 %
+    assert noise.std() == pytest.approx(4.0 / 4, rel=0.03)
+    assert abs(noise.mean()) < 0.03
+    assert np.array_equal(noisy, world.preview(state, "right", decimation=4, noise_seed=12))   # pure
+    assert not np.array_equal(noisy, world.preview(state, "right", decimation=4, noise_seed=13))
+
+
+def test_previews_leave_the_grabs_and_their_noise_alone(lab_scene):
+    """A preview is not counted as a frame and takes its noise from its own counter: the grabs
+    after previews are those of a head that made none, byte for byte."""
+    plain, previewing = VirtualHead(lab_scene, seed=9), VirtualHead(lab_scene, seed=9)
+    shown = []
+    for commands in (dict(pan=0.03), dict(focus_left=420), dict(zoom=0.05, f_number=4.0)):
+        for world in (plain, previewing):
+            world.device.move(**commands)
+        shown.append(previewing.device.grab_preview("left"))
+        shown.append(previewing.device.grab_preview("right", decimation=8))
+        pair = previewing.device.grab_pair()
+        assert [a.tobytes() for a in pair] == [a.tobytes() for a in plain.device.grab_pair()]
+        window = centre_window(48)
+        assert previewing.device.grab("left", window).tobytes() == plain.device.grab("left", window).tobytes()
+    assert previewing.device.frames_grabbed == plain.device.frames_grabbed == 9
+    assert previewing.device.pixels_grabbed == plain.device.pixels_grabbed
+    assert shown[0].shape == (128, 128) and shown[1].shape == (64, 64)
+    # each preview has fresh noise: two of the same state differ by about sqrt(2) sigma / d
+    again = previewing.device.grab_preview("left", decimation=8)
+    assert 0.1 < np.std(again - previewing.device.grab_preview("left", decimation=8)) < 0.3
+
+
+@pytest.mark.parametrize("decimation", [0, 1, 3, 5, 32, 4.0, True, "4", None])
+def test_a_bad_preview_decimation_is_refused(lab_world, decimation):
+    with pytest.raises(ValueError, match=r"preview decimation must be one of \(2, 4, 8, 16\) .*got "):
+        lab_world.device.grab_preview("left", decimation=decimation)
+    with pytest.raises(ValueError, match=r"preview decimation must be one of"):
+        lab_world.preview(HeadState(), "left", decimation=decimation)
+    with pytest.raises(ValueError, match=r"camera side must be one of"):
+        lab_world.device.grab_preview("centre")

@@ -201,3 +201,18 @@ def check_window(window) -> tuple:
             f"window (row, col, height, width) = {(r, c, h, w)} lies off the {SENSOR_PX} x {SENSOR_PX} image: "
             f"need 0 <= row, 0 <= col, row + height <= {SENSOR_PX}, col + width <= {SENSOR_PX}")
     return (r, c, h, w)
+
+
+# ------------------------------------------------------------------------ previews
+PREVIEW_DECIMATIONS = (2, 4, 8, 16)
+"""Decimations a preview may use: a preview pixel is a ``d`` x ``d`` block of the sensor, so
+``d`` divides the 512 px side; 16 (a 32 x 32 picture) is the coarsest worth drawing."""
+
+
+def check_decimation(decimation) -> int:
+    """Validate a preview's decimation (one of :data:`PREVIEW_DECIMATIONS`); returns it as an int."""
+    if isinstance(decimation, bool) or not isinstance(decimation, (int, np.integer)) \
+            or int(decimation) not in PREVIEW_DECIMATIONS:
+        raise ValueError(f"preview decimation must be one of {PREVIEW_DECIMATIONS} (sensor pixels per "
+                         f"preview pixel, along each axis), got {decimation!r}")
+    return int(decimation)

@@ -33,7 +33,7 @@ class HeadDevice(Protocol):
     sensor_px : int
         Sensor side, pixels (square sensor).
     frames_grabbed : int
-        Frames grabbed so far (a window counts as one frame).
+        Frames grabbed so far (a window counts as one frame; previews do not count).
     pixels_grabbed : int
         Pixels read out so far.
     """
@@ -60,3 +60,33 @@ class HeadDevice(Protocol):
 
     def grab_pair(self, window=None) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) images of the same window."""
+
+    def grab_preview(self, side: str, *, decimation: int = 4) -> np.ndarray:
+        """A low-resolution preview of the ``side`` camera's full frame, **for people only**.
+
+        The picture a sensor with ``decimation`` times the pixel pitch would give through
+        the same lens: each preview pixel stands for a ``decimation`` x ``decimation``
+        block of the sensor (its ray through the block's centre, the blur measured in
+        blocks, the read noise of the block's mean). It is fast enough to follow a
+        dragged slider (the interactive explorer, :mod:`vsrlib.study.explore`, shows it
+        until the full frames arrive).
+
+        The observer's algorithms never use it (``tests/test_explore.py`` checks that no
+        module of :mod:`vsrlib.observer` calls it): everything they measure comes from
+        :meth:`grab` and :meth:`grab_pair`. A preview is not counted in
+        ``frames_grabbed`` or ``pixels_grabbed`` and does not change the images of later
+        grabs.
+
+        Parameters
+        ----------
+        side : {'left', 'right'}
+        decimation : int
+            Sensor pixels per preview pixel along each axis, one of
+            :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS` (2, 4, 8, 16); anything
+            else raises ValueError.
+
+        Returns
+        -------
+        (512 // decimation, 512 // decimation) float ndarray
+            Grey levels 0..255 (not rounded to 8 bits).
+        """

@@ -12,6 +12,17 @@ button that runs one exploratory fixation (:func:`vsrlib.observer.fixate.fixatio
 step 2) and one local surface (:func:`vsrlib.observer.estimate.stereo.estimate_local_surface`, step 3)
 and shows the patch in 3-D.
 
+**Live images, preview then full frame.** A full pair at a new pose takes over a second to
+render (ray casting and defocus of two 512 x 512 frames), too slow for a slider that is
+dragged. So while a slider moves, the explorer shows the device's low-resolution preview
+(:meth:`HeadDevice.grab_preview`: 1/4 of the resolution by default, the same picture on a
+coarser pixel grid, about 0.06 s for both cameras at a new pose) and, once the slider has been still
+for ``refine_delay_s``, replaces it with the exact full frames; the label over each image
+says which it is ("preview 1/4" or "full"). The focus criterion is computed on full frames
+only. In a script or test, where no event loop runs, the full frames follow the preview at
+once; in JupyterLab the kernel's event loop runs the refinement (and, while it renders, the
+next slider message waits for it). ``benchmarks/bench_explore.py`` measures both latencies.
+
 Every action is a method, so the whole tree can be driven without a browser (the
 tests and the headless notebook do that): setting a slider's ``value`` commands the
 motor exactly as dragging it does. The slider limits are the head's travel limits
@@ -30,6 +41,7 @@ References
 
 from __future__ import annotations
 
+import asyncio
 import io
 import math
 from dataclasses import dataclass, field
@@ -44,12 +56,12 @@ from vsrlib.observer.cues.focus_criteria import CRITERIA
 from vsrlib.observer.cues.focus_peak import fit_peak
 from vsrlib.observer.cues.focus_search import search_focus, sweep_criteria
 from vsrlib.common.head import SIDES, HeadState, MotorLimitError
-from vsrlib.common.optics import centre_window
+from vsrlib.common.optics import SENSOR_PX, centre_window, check_decimation
 
 __all__ = [
     "CONTROLS", "ControlSpec", "control_specs", "control_command", "controls_from_state", "FocusSweep",
-    "focus_sweep", "image_png", "figure_png", "plot_focus_sweep", "plot_patch_3d", "plot_no_patch",
-    "pyvista_patch_png",
+    "focus_sweep", "image_png", "preview_image", "figure_png", "plot_focus_sweep", "plot_patch_3d",
+    "plot_no_patch", "pyvista_patch_png",
     "ExploreHead",
 ]
 
@@ -296,6 +308,25 @@ def image_png(image, *, window=None) -> bytes:
     return buf.tobytes()
 
 
+def preview_image(preview) -> np.ndarray:
+    """A preview drawn at the sensor's size: 8-bit (512, 512), each preview pixel a block.
+
+    Parameters
+    ----------
+    preview : (512 // d, 512 // d) float array
+        Grey levels, from :meth:`HeadDevice.grab_preview` (d one of
+        :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS`).
+    """
+    preview = np.asarray(preview, float)
+    n = preview.shape[0] if preview.ndim == 2 and preview.shape[0] == preview.shape[1] else 0
+    if n == 0 or SENSOR_PX % n:
+        raise ValueError(f"preview_image needs a square preview whose side divides {SENSOR_PX}, "
+                         f"got shape {preview.shape}")
+    image = np.clip(np.rint(preview), 0, 255).astype(np.uint8)
+    # nearest neighbour by a power of two: preview pixel (i, j) fills rows d i.., cols d j..
+    return cv2.resize(image, (SENSOR_PX, SENSOR_PX), interpolation=cv2.INTER_NEAREST)
+
+
 def figure_png(fig, *, dpi: int = 80) -> bytes:
     """PNG bytes of a matplotlib figure (no timestamp, so the bytes are reproducible)."""
     buf = io.BytesIO()
@@ -457,8 +488,9 @@ def pyvista_patch_png(surface, *, fixation_point_home=None, max_points: int = 40
 
 
 # ----------------------------------------------------------------- the explorer
-def _check_device(device):
+def _check_device(device, preview: bool = True):
     needed = ("move", "grab", "grab_pair", "set_state", "state", "frames_grabbed")
+    needed += ("grab_preview",) if preview else ()
     missing = [name for name in needed if not hasattr(device, name)]
     if missing:
         raise TypeError(f"ExploreHead needs the observer's HeadDevice (e.g. VirtualHead(...).device), got "
@@ -466,8 +498,15 @@ def _check_device(device):
     return device
 
 
-def _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode) -> None:
+def _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode, preview_decimation,
+                            refine_delay_s) -> None:
     from vsrlib.observer.estimate.stereo import MODES
+
+    if preview_decimation is not None:
+        check_decimation(preview_decimation)
+    if isinstance(refine_delay_s, bool) or not isinstance(refine_delay_s, (int, float)) \
+            or not 0 <= refine_delay_s <= 10:
+        raise ValueError(f"refine_delay_s must be a number of seconds in 0..10, got {refine_delay_s!r}")
 
     if not isinstance(calibration, LensCalibration):
         raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
@@ -500,6 +539,15 @@ class ExploreHead:
         Also render the patch with pyvista off screen when it can.
     live : bool
         Grab a new pair after every control change.
+    preview_decimation : int or None
+        While a slider moves, show the device's preview at this decimation (one of
+        :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS`; default 4, a 128 x 128 picture),
+        then the full frames. None: no preview, a full pair when the slider is released
+        (the sliders then report only on release).
+    refine_delay_s : float
+        Seconds a slider must stay still before the full frames replace the preview
+        (0..10; default 0.25). Without a running event loop (scripts, tests) they
+        replace it at once.
 
     Attributes
     ----------
@@ -508,7 +556,14 @@ class ExploreHead:
     controls : dict[str, ipywidgets widget]
         The motor sliders by name (:data:`CONTROLS`); set ``.value`` to command.
     images : dict[str, ipywidgets.Image]
-        The live left and right images.
+        The live left and right images (PNG, 512 x 512: a preview is drawn with each
+        of its pixels as a block).
+    image_labels : dict[str, ipywidgets.HTML]
+        The label over each image: the side and what is shown ("preview 1/4" or "full").
+    shown : str
+        What the images show now: "full" or "preview 1/d".
+    last_preview : (left, right) float arrays or None
+        The last previews (grey levels, (512 // d, 512 // d)).
     messages : ipywidgets.Output
         Refused commands and failed actions, one line each.
     last_pair : (left, right) uint8 arrays or None
@@ -531,11 +586,17 @@ class ExploreHead:
 
     def __init__(self, device, calibration: LensCalibration, *, criterion: str = "tenengrad",
                  sweep_samples: int = 41, stereo_mode: str = "paper", use_pyvista: bool = True,
-                 live: bool = True):
+                 live: bool = True, preview_decimation: int | None = 4, refine_delay_s: float = 0.25):
         import ipywidgets as widgets
 
-        self.device = _check_device(device)
-        _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode)
+        self.device = _check_device(device, preview=preview_decimation is not None)
+        _check_explorer_options(calibration, criterion, sweep_samples, stereo_mode, preview_decimation,
+                                refine_delay_s)
+        self.preview_decimation = None if preview_decimation is None else int(preview_decimation)
+        self.refine_delay_s = float(refine_delay_s)
+        self._refine_handle = None
+        self.shown = ""
+        self.last_preview = None
         self.calibration = calibration
         self.stereo_mode = stereo_mode
         self.use_pyvista = bool(use_pyvista)
@@ -568,8 +629,10 @@ class ExploreHead:
             cls = widgets.IntSlider if spec.integer else widgets.FloatSlider
             kw = {} if spec.integer else {"readout_format": ".3f" if spec.unit == "deg" and spec.step < 0.01
                                           else ".2f"}
+            # with a preview, a drag reports as it goes (the preview answers); without, on release
             self.controls[name] = cls(min=spec.minimum, max=spec.maximum, step=spec.step,
-                                      description=spec.description, continuous_update=False,
+                                      description=spec.description,
+                                      continuous_update=self.preview_decimation is not None,
                                       layout=slider_layout, style=style, **kw)
         self.independent_vergence = widgets.Checkbox(description="vergence per camera", indent=False)
         self.live = widgets.Checkbox(value=bool(live), description="live images", indent=False)
@@ -581,6 +644,7 @@ class ExploreHead:
     def _build_focus_widgets(self, widgets, slider_layout, style, criterion: str, sweep_samples: int) -> None:
         """The live pair, the focus criterion of the centre window, the sweep and the autofocus."""
         self.images = {side: widgets.Image(format="png", width=300, height=300) for side in SIDES}
+        self.image_labels = {side: widgets.HTML(f"<b>{side}</b>") for side in SIDES}
         self.criterion = widgets.Dropdown(options=sorted(CRITERIA), value=criterion, description="criterion",
                                           style={"description_width": "70px"}, layout=widgets.Layout(width="260px"))
         self.criterion.observe(lambda change: self._show_criteria(), names="value")
@@ -620,8 +684,7 @@ class ExploreHead:
                                   c["vergence_left"], c["vergence_right"], c["zoom"], c["focus_left"],
                                   c["focus_right"], c["f_number"], self.live])
         image_box = widgets.VBox([
-            widgets.HBox([widgets.VBox([widgets.HTML("<b>left</b>"), self.images["left"]]),
-                          widgets.VBox([widgets.HTML("<b>right</b>"), self.images["right"]])]),
+            widgets.HBox([widgets.VBox([self.image_labels[side], self.images[side]]) for side in SIDES]),
             widgets.HBox([self.criterion, self.criteria_html]), self.status_html])
         return widgets.VBox([
             widgets.HTML("<h3>Virtual stereo head</h3>"),
@@ -708,10 +771,35 @@ class ExploreHead:
                 self._after_move()
 
     def _after_move(self) -> None:
-        if self.live.value:
+        if not self.live.value:
+            self._show_status()
+        elif self.preview_decimation is None:
             self.refresh()
         else:
-            self._show_status()
+            self.preview()
+            self._schedule_refine()
+
+    def _schedule_refine(self) -> None:
+        """Full frames once the sliders have been still for ``refine_delay_s`` (at once
+        without a running event loop); a later move postpones them."""
+        self._cancel_refine()
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            loop = None
+        if loop is None or self.refine_delay_s == 0:
+            self.refresh()
+        else:
+            self._refine_handle = loop.call_later(self.refine_delay_s, self._refine)
+
+    def _cancel_refine(self) -> None:
+        if self._refine_handle is not None:
+            self._refine_handle.cancel()
+            self._refine_handle = None
+
+    def _refine(self) -> None:
+        self._refine_handle = None
+        self._guarded("full frame", self.refresh)
 
     def reset(self) -> HeadState:
         """Drive the head back to the state it had when the explorer was built."""
@@ -731,13 +819,39 @@ class ExploreHead:
         -------
         (left, right) : (512, 512) uint8 arrays
         """
+        self._cancel_refine()   # these are the full frames a pending refinement would grab
         left, right = self.device.grab_pair()
         self.last_pair = (left, right)
-        for side, image in zip(SIDES, (left, right)):
-            self.images[side].value = image_png(image, window=self.window)
+        self._show_images((left, right), "full")
         self._show_criteria()
         self._show_status()
         return left, right
+
+    def preview(self):
+        """Grab and show both cameras' previews (:meth:`HeadDevice.grab_preview`), for people.
+
+        The device counts no frame for them and the noise of later grabs is unchanged; the
+        centre window's criterion waits for the full frames (:meth:`refresh`).
+
+        Returns
+        -------
+        (left, right) : (512 // d, 512 // d) float arrays, grey levels
+        """
+        d = self.preview_decimation or 4
+        pair = tuple(self.device.grab_preview(side, decimation=d) for side in SIDES)
+        self.last_preview = pair
+        self._show_images(tuple(preview_image(p) for p in pair), f"preview 1/{d}")
+        r, c, h, w = self.window
+        self.criteria_html.value = f"centre {h} x {w}: <i>waiting for the full frames</i>"
+        self._show_status()
+        return pair
+
+    def _show_images(self, pair, shown: str) -> None:
+        """Show 8-bit (512, 512) images, labelled with what they are ("full", "preview 1/d")."""
+        self.shown = shown
+        for side, image in zip(SIDES, pair):
+            self.image_labels[side].value = f"<b>{side}</b> <small>{shown}</small>"
+            self.images[side].value = image_png(image, window=self.window)
 
     def _show_criteria(self) -> None:
         if self.last_pair is None:

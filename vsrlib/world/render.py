@@ -29,6 +29,13 @@ Read noise is Gaussian, ``noise_sigma`` grey levels, drawn per pixel from a
 counter-based hash of (seed, camera, row, col) so that a window's noise is the crop
 of the frame's; then the image is rounded and clipped to 0..255.
 
+Previews (:meth:`VirtualHead.preview`, the device's ``grab_preview``) are for people: the
+same two stages on a grid of d x d sensor blocks (a ray through each block's centre, the
+texture pre-filtered for the wider pixel, blur diameters divided by d, read noise sigma / d),
+about d**2 times less work, so that the explorer can follow a dragged slider. They have
+their own stage-1 caches and their own noise counter and leave the full-resolution path
+untouched: a frame's bytes do not depend on whether previews were made before it.
+
 Interfaces (the world/observer rule): :class:`VirtualHead` is the world. The
 observer holds only its :attr:`VirtualHead.device`, a :class:`HeadDevice` that moves
 motors, grabs 8-bit images and reports motor positions; it has no reference to the
@@ -54,12 +61,13 @@ from vsrlib.common import head as headmod
 from vsrlib.common.head import SIDES, HeadState, camera2home
 # the window helpers live with the sensor in optics; re-exported here for the world's users
 from vsrlib.common.optics import (FocusMotor, NOMINAL_FOCUS_MOTOR, PIXEL_PITCH_M, SENSOR_PX, Window,  # noqa: F401
-                     blur_diameter_px, centre_window, check_window, focal_length_px, full_frame,
-                     pixel_directions)
+                     blur_diameter_px, centre_window, check_decimation, check_window, focal_length_px,
+                     full_frame, pixel_directions)
 from vsrlib.world.scene import Scene
 from vsrlib.common.transforms import rotate_vectors
 
 TILE = 32
+_PREVIEW_PAD = 4          # preview pixels cast past the region a preview asks for (see _GridCache)
 MAX_BLUR_PX = 160.0
 """Blur diameters are capped here (px), a third of the frame: a window blurred more is
 featureless anyway, and the cap only flattens the far tails of focus curves."""
@@ -74,18 +82,28 @@ _TRUE_FOCUS_MOTOR = FocusMotor(offset_m=-0.155e-3, gain_m_per_step=12.36e-6)
 
 
 # ------------------------------------------------------------------ stage 1: pinhole
-_CAST_CHUNK = 16384   # rays per batch: keeps temporaries small enough to be reused, not page-faulted
+_CAST_CHUNK = 16000   # rays per batch: keeps temporaries small enough to be reused, not page-faulted;
+# the scene and the texture batch by 16000 too (a batch of 16384 would leave them a costly 384-ray tail)
 
 
-def _cast_pixels(scene: Scene, cam2home: np.ndarray, zoom_m: float, rows: np.ndarray, cols: np.ndarray):
+def _cast_pixels(scene: Scene, cam2home: np.ndarray, zoom_m: float, rows: np.ndarray, cols: np.ndarray,
+                 *, decimation: int = 1):
     """Ray-cast pixel centres (flat arrays). Returns depth (camera z), range, object id, radiance.
 
     Each ray's result depends on that ray alone (so a window equals the crop of a frame).
+    With ``decimation`` d > 1, ``rows`` and ``cols`` index a grid of d x d blocks of the
+    sensor (a preview's pixels): the ray goes through the block's centre, sensor pixel
+    (d * row + (d - 1) / 2, d * col + (d - 1) / 2), and the texture is pre-filtered for
+    a pixel d times as wide.
     """
     n = rows.size
     depth, rng = np.empty(n), np.empty(n)
     obj, radiance = np.empty(n, np.int16), np.empty(n, np.float32)
     origin = cam2home[:3, 3]
+    pitch_m = PIXEL_PITCH_M * decimation      # exactly PIXEL_PITCH_M for the sensor's own pixels
+    if decimation != 1:
+        rows = rows * decimation + (decimation - 1) / 2.0
+        cols = cols * decimation + (decimation - 1) / 2.0
     for a in range(0, n, _CAST_CHUNK):
         b = min(a + _CAST_CHUNK, n)
         d_cam = pixel_directions(zoom_m, rows[a:b], cols[a:b])
@@ -96,7 +114,7 @@ def _cast_pixels(scene: Scene, cam2home: np.ndarray, zoom_m: float, rows: np.nda
         depth[a:b] = hits.t * d_cam[:, 2]          # distance along the optical axis
         cos_inc = np.abs(hits.normal[:, 0] * d_home[:, 0] + hits.normal[:, 1] * d_home[:, 1]
                          + hits.normal[:, 2] * d_home[:, 2])
-        footprint = hits.t * PIXEL_PITCH_M / zoom_m / np.maximum(cos_inc, 0.05)
+        footprint = hits.t * pitch_m / zoom_m / np.maximum(cos_inc, 0.05)
         footprint = np.where(np.isfinite(footprint), footprint, 1.0)
         rng[a:b] = hits.t
         obj[a:b] = hits.object_id
@@ -161,6 +179,38 @@ class _PinholeCache:
                         self.tiles[(i, j)][a_idx]
             arrays.append(big)
         return tuple(arrays)
+
+
+class _GridCache:
+    """Stage-1 results of one camera pose on a preview's grid of d x d sensor blocks.
+
+    One block of the grid is kept, cast whole (previews are small, so tiles would cost
+    more in bookkeeping than they save) and cast again, grown, when a region asks for
+    more: every region it returns is a crop of the same rays.
+    """
+
+    def __init__(self, scene: Scene, cam2home: np.ndarray, zoom_m: float, decimation: int):
+        self.scene, self.cam2home, self.zoom, self.decimation = scene, cam2home, zoom_m, decimation
+        self._block = None        # (r0, c0, h, w) of the grid, then its four arrays
+        self._arrays = ()
+
+    def region(self, r0: int, c0: int, h: int, w: int):
+        """(depth, range, object_id, radiance) arrays of shape (h, w) for grid rows r0.., cols c0.."""
+        b = self._block
+        if b is None or not (b[0] <= r0 and b[1] <= c0 and r0 + h <= b[0] + b[2] and c0 + w <= b[1] + b[3]):
+            lo_r, lo_c, hi_r, hi_c = r0, c0, r0 + h, c0 + w
+            if b is not None:
+                lo_r, lo_c = min(lo_r, b[0]), min(lo_c, b[1])
+                hi_r, hi_c = max(hi_r, b[0] + b[2]), max(hi_c, b[1] + b[3])
+            # a few grid pixels more on each side: the blur margin grows a little at a time
+            lo_r, lo_c, hi_r, hi_c = lo_r - _PREVIEW_PAD, lo_c - _PREVIEW_PAD, hi_r + _PREVIEW_PAD, hi_c + _PREVIEW_PAD
+            rows, cols = np.mgrid[lo_r:hi_r, lo_c:hi_c]
+            out = _cast_pixels(self.scene, self.cam2home, self.zoom, rows.ravel(), cols.ravel(),
+                               decimation=self.decimation)
+            self._block = (lo_r, lo_c, hi_r - lo_r, hi_c - lo_c)
+            self._arrays = tuple(a.reshape(hi_r - lo_r, hi_c - lo_c) for a in out)
+        ro, co = r0 - self._block[0], c0 - self._block[1]
+        return tuple(np.ascontiguousarray(a[ro:ro + h, co:co + w]) for a in self._arrays)
 
 
 # ------------------------------------------------------------------ stage 2: defocus
@@ -360,6 +410,7 @@ def _defocus(radiance: np.ndarray, depth: np.ndarray, blur: np.ndarray, u_focus:
 # ---------------------------------------------------------------------------- noise
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
+_PREVIEW_STREAM = np.uint64(0x5052455649455721)   # "PREVIEW!": the previews' noise seeds, apart from the grabs'
 
 
 def _splitmix(z: np.ndarray) -> np.ndarray:
@@ -436,24 +487,32 @@ class VirtualHead:
         self._noise_sigma = float(noise_sigma)
         self._focus_motor = focus_motor or _TRUE_FOCUS_MOTOR
         self._caches: OrderedDict = OrderedDict()
+        self._preview_caches: OrderedDict = OrderedDict()   # apart, so previews evict no frame's cache
         self._caches_lock = threading.Lock()   # the two cameras of a pair render in two threads
         self._grab_count = 0
-        grab, grab_pair = _grab_functions(self)
-        self.device = HeadDevice(state or HeadState(), grab, grab_pair)
+        self._preview_count = 0                # previews have their own noise counter (see preview)
+        grab, grab_pair, preview = _grab_functions(self)
+        self.device = HeadDevice(state or HeadState(), grab, grab_pair, preview_fn=preview)
         self.truth = GroundTruth(self)
 
     # the one place images are made
-    def _pinhole(self, state: HeadState, side: str) -> _PinholeCache:
-        key = state.key(side)
+    def _pinhole(self, state: HeadState, side: str, decimation: int = 1):
+        """The stage-1 cache of a camera pose: the sensor's tiles (a :class:`_PinholeCache`)
+        or, with ``decimation`` > 1, a preview's grid (a :class:`_GridCache`, kept apart so
+        that previews evict no frame's cache)."""
+        key, caches = state.key(side), self._caches
+        if decimation != 1:
+            key, caches = (key, decimation), self._preview_caches
         with self._caches_lock:
-            cache = self._caches.get(key)
+            cache = caches.get(key)
             if cache is None:
-                cache = _PinholeCache(self._scene, camera2home(state, side), state.zoom)
-                self._caches[key] = cache
-                while len(self._caches) > 6:
-                    self._caches.popitem(last=False)
+                cache = (_PinholeCache(self._scene, camera2home(state, side), state.zoom) if decimation == 1
+                         else _GridCache(self._scene, camera2home(state, side), state.zoom, decimation))
+                caches[key] = cache
+                while len(caches) > 6:
+                    caches.popitem(last=False)
             else:
-                self._caches.move_to_end(key)
+                caches.move_to_end(key)
         return cache
 
     def render(self, state: HeadState, side: str, window=None, *, noise_seed: int = 0,
@@ -472,6 +531,51 @@ class VirtualHead:
                                                     np.arange(r0, r0 + h), np.arange(c0, c0 + w))
         return np.clip(np.rint(blurred), 0, 255).astype(np.uint8)
 
+    def preview(self, state: HeadState, side: str, *, decimation: int = 4, noise_seed: int = 0,
+                noise_sigma: float | None = None) -> np.ndarray:
+        """A low-resolution picture of the full frame, for people (the live explorer).
+
+        Preview pixel (i, j) stands for the ``decimation`` x ``decimation`` block of sensor
+        pixels whose corner is (d i, d j): the same scene through the same optics on a
+        sensor with d times the pixel pitch. Its ray passes through the block's centre,
+        the texture is pre-filtered for the wider pixel, blur diameters are measured in
+        block widths (the thin-lens disk of the full frame, divided by d; the same layered
+        defocus, light from outside the field included) and the read noise is
+        ``noise_sigma / d``, that of the mean of d**2 independent pixels. So it
+        approximates the block means of :meth:`render`'s frame (tests/test_render.py
+        measures how closely); it is not rounded to 8 bits.
+
+        Parameters
+        ----------
+        state : HeadState
+        side : {'left', 'right'}
+        decimation : int
+            One of :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS`.
+        noise_seed : int
+        noise_sigma : float, optional
+            Read noise of a sensor pixel (grey levels); default the world's.
+
+        Returns
+        -------
+        (512 // d, 512 // d) float64 ndarray
+            Grey levels, clipped to 0..255. Pure: the same arguments give the same values.
+        """
+        check_side(side)
+        d = check_decimation(decimation)
+        n = SENSOR_PX // d
+        sigma = self._noise_sigma if noise_sigma is None else float(noise_sigma)
+        blurred = self._blurred(state, side, (0, 0, n, n), decimation=d)
+        if sigma > 0:
+            grid = np.arange(n)
+            blurred = blurred + (sigma / d) * pixel_noise(noise_seed, 0 if side == "left" else 1, grid, grid)
+        return np.clip(blurred, 0.0, 255.0)
+
+    def _grid_blur(self, state: HeadState, side: str, depth: np.ndarray, decimation: int):
+        """Blur diameters (px of the grid: the sensor's, or a preview's d x d blocks) and the
+        in-focus distance (m)."""
+        c, u_focus = self._blur_px(state, side, depth)
+        return (c if decimation == 1 else c / decimation), u_focus
+
     def _blur_px(self, state: HeadState, side: str, depth: np.ndarray) -> tuple[np.ndarray, float]:
         f = state.zoom
         s = float(self._focus_motor.sensor_distance(state.focus(side), f))
@@ -480,10 +584,11 @@ class VirtualHead:
             c = blur_diameter_px(np.where(np.isfinite(depth), depth, np.inf), s, f, state.f_number)
         return np.minimum(np.nan_to_num(c, nan=MAX_BLUR_PX), MAX_BLUR_PX), u_focus
 
-    def _blurred(self, state: HeadState, side: str, window: tuple) -> np.ndarray:
-        """Noise-free defocused image of a window (float64 grey levels)."""
+    def _blurred(self, state: HeadState, side: str, window: tuple, *, decimation: int = 1) -> np.ndarray:
+        """Noise-free defocused image of a window (float64 grey levels); with ``decimation``
+        d > 1, of a window of a preview's grid (see :meth:`preview`)."""
         r0, c0, h, w = window
-        cache = self._pinhole(state, side)
+        cache = self._pinhole(state, side, decimation)
         # Grow the margin until it covers the reach of the largest blur in the region.
         # Blur grows monotonically away from the plane of focus, so the depth
         # extremes of the region (and "no surface") bound it.
@@ -496,7 +601,7 @@ class VirtualHead:
             if finite.size < depth.size:
                 probe.append(np.inf)
             probe = np.array(probe)
-            c_max = float(self._blur_px(state, side, probe)[0].max())
+            c_max = float(self._grid_blur(state, side, probe, decimation)[0].max())
             # the widest kernel used is the level just above the largest blur
             c_kernel = min(float(_level(np.floor(_level_position(c_max)) + 1)), MAX_BLUR_PX)
             need = _reach(c_kernel) + _pyramid_factor(c_kernel)
@@ -506,7 +611,7 @@ class VirtualHead:
         else:
             region = cache.region(r0 - margin, c0 - margin, h + 2 * margin, w + 2 * margin)
         depth, _, _, radiance = region
-        c, u_focus = self._blur_px(state, side, depth)
+        c, u_focus = self._grid_blur(state, side, depth, decimation)
         out = _defocus(radiance, depth, c, u_focus, (r0 - margin, c0 - margin))
         return out[margin:margin + h, margin:margin + w]
 
@@ -518,6 +623,17 @@ class VirtualHead:
 
     def _grab_for_device(self, state: HeadState, side: str, window) -> np.ndarray:
         return self.render(state, side, window, noise_seed=self._next_noise_seed())
+
+    def _next_preview_seed(self) -> int:
+        """The noise seed of the next preview, from a counter of its own: a preview leaves
+        the grab counter alone, so the grabs after it have the noise they have without it."""
+        self._preview_count += 1
+        with np.errstate(over="ignore"):
+            stream = _splitmix(np.uint64(self._seed) ^ _PREVIEW_STREAM)
+            return int(_splitmix(stream + np.uint64(self._preview_count)))
+
+    def _preview_for_device(self, state: HeadState, side: str, decimation: int) -> np.ndarray:
+        return self.preview(state, side, decimation=decimation, noise_seed=self._next_preview_seed())
 
     def _grab_pair_for_device(self, state: HeadState, window) -> tuple[np.ndarray, np.ndarray]:
         """Left then right, as two grabs (same noise seeds, same bytes), rendered at once."""
@@ -533,6 +649,7 @@ def _grab_functions(world: VirtualHead):
     of the device is a bound method of the world (``device._grab.__self__`` would be the
     VirtualHead)."""
     grab_for_device, pair_for_device = world._grab_for_device, world._grab_pair_for_device
+    preview_for_device = world._preview_for_device
 
     def grab(state: HeadState, side: str, window) -> np.ndarray:
         return grab_for_device(state, side, window)
@@ -540,7 +657,10 @@ def _grab_functions(world: VirtualHead):
     def grab_pair(state: HeadState, window) -> tuple[np.ndarray, np.ndarray]:
         return pair_for_device(state, window)
 
-    return grab, grab_pair
+    def preview(state: HeadState, side: str, decimation: int) -> np.ndarray:
+        return preview_for_device(state, side, decimation)
+
+    return grab, grab_pair, preview
 
 
 class HeadDevice:
@@ -556,10 +676,11 @@ class HeadDevice:
     nominal_focus_motor = NOMINAL_FOCUS_MOTOR
     sensor_px = SENSOR_PX
 
-    def __init__(self, state: HeadState, grab_fn, grab_pair_fn=None):
+    def __init__(self, state: HeadState, grab_fn, grab_pair_fn=None, *, preview_fn=None):
         self._state = state
         self._grab_fn = grab_fn
         self._grab_pair_fn = grab_pair_fn
+        self._preview_fn = preview_fn
         self.frames_grabbed = 0
         self.pixels_grabbed = 0
 
@@ -611,6 +732,25 @@ class HeadDevice:
         self.frames_grabbed += 2
         self.pixels_grabbed += left.size + right.size
         return left, right
+
+    def grab_preview(self, side: str, *, decimation: int = 4) -> np.ndarray:
+        """A low-resolution preview of the ``side`` camera's full frame, for people.
+
+        See :meth:`vsrlib.observer.device.HeadDevice.grab_preview`. It is not counted in
+        :attr:`frames_grabbed` or :attr:`pixels_grabbed` (those count what an algorithm
+        read), and its noise comes from a counter of its own, so the grabs after a preview
+        have the bytes they would have without it.
+
+        Returns
+        -------
+        (512 // decimation, 512 // decimation) float64 ndarray
+            Grey levels 0..255 (not rounded).
+        """
+        check_side(side)
+        decimation = check_decimation(decimation)
+        if self._preview_fn is None:
+            raise NotImplementedError("this device was built without a preview renderer")
+        return self._preview_fn(self._state, side, decimation)
 
 
 class GroundTruth:
