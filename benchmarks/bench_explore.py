@@ -37,7 +37,7 @@ import numpy as np
 
 from vsrlib.common.head import SIDES
 from vsrlib.observer.cues.calibration import LensCalibration
-from vsrlib.study.explore import ExploreHead, image_png, preview_image
+from vsrlib.study.explore import ExploreHead, image_png, preview_png
 from vsrlib.world.render import VirtualHead, pixel_noise
 from vsrlib.world.scene import load_scene
 
@@ -128,8 +128,8 @@ def parts(scene, repeats: int) -> list:
     noise = [lambda k=k: [pixel_noise(k, cam, rr, rr) for cam in (0, 1)] for k in range(repeats)]
     rows.append(("  read noise of a full pair", *median_times(noise)))
     window = (232, 232, 48, 48)
-    shown = [preview_image(p) for p in previews()]
-    rows.append(("  PNG, two previews", *median_times([lambda: [image_png(s, window=window) for s in shown]]
+    shown = previews()
+    rows.append(("  PNG, two previews", *median_times([lambda: [preview_png(p, window=window) for p in shown]]
                                                       * repeats)))
     image = device.grab("left")
     rows.append(("  PNG, two full frames", *median_times([lambda: [image_png(image, window=window)

@@ -272,17 +272,17 @@ def test_a_slider_move_shows_the_preview_then_the_full_frames(explorer, world):
     assert len(labels) == 2 and "preview 1/4" in labels[0] and "full" in labels[1]
     assert explorer.shown == "full" and "full" in explorer.image_labels["right"].value
     assert device.frames_grabbed == frames + 2 and device.pixels_grabbed == pixels + 2 * 512 * 512
-    # the preview was drawn at the sensor's size, one 4 x 4 block per preview pixel, and is the
-    # same picture as the full frame (see tests/test_render.py for the tolerance)
+    # the preview is sent at its own size (the page draws it as large as the full frame)
     preview_png, full_png = _decoded(images[0]), _decoded(images[1])
-    assert preview_png.shape == full_png.shape == (512, 512)
+    assert preview_png.shape == (128, 128) and full_png.shape == (512, 512)
     left_preview = explorer.last_preview[0]
     assert left_preview.shape == (128, 128)
     r, c, h, w = explorer.window
     away = np.ones((128, 128), bool)
-    away[(r - 2) // 4:(r + h + 2) // 4 + 1, (c - 2) // 4:(c + w + 2) // 4 + 1] = False   # the outline
-    assert np.array_equal(preview_png[::4, ::4][away], np.rint(left_preview)[away])
-    assert np.array_equal(preview_png[3::4, 3::4][away], np.rint(left_preview)[away])
+    away[r // 4 - 2:(r + h) // 4 + 2, c // 4 - 2:(c + w) // 4 + 2] = False   # the window's outline
+    assert np.array_equal(preview_png[away], np.rint(left_preview)[away])
+    outline = preview_png[r // 4 - 1, c // 4:(c + w) // 4]
+    assert np.all(outline == 255)                     # white, just outside the 12 x 12 preview pixels
     blocks = explorer.last_pair[0].astype(float).reshape(128, 4, 128, 4).mean(axis=(1, 3))
     assert np.abs(left_preview - blocks).mean() < 5.0
     # the criterion is the full frame's
@@ -328,8 +328,8 @@ def test_preview_options_are_checked(world, calibration):
         ExploreHead(world.device, calibration, preview_decimation=3)
     with pytest.raises(ValueError, match=r"refine_delay_s must be a number of seconds in 0..10"):
         ExploreHead(world.device, calibration, refine_delay_s=-1.0)
-    with pytest.raises(ValueError, match=r"preview_image needs a square preview whose side divides 512"):
-        explore.preview_image(np.zeros((100, 100)))
+    with pytest.raises(ValueError, match=r"preview_png needs a square preview whose side divides 512"):
+        explore.preview_png(np.zeros((100, 100)))
 
 
 def test_only_the_explorer_uses_previews():

@@ -60,7 +60,7 @@ from vsrlib.common.optics import SENSOR_PX, centre_window, check_decimation
 
 __all__ = [
     "CONTROLS", "ControlSpec", "control_specs", "control_command", "controls_from_state", "FocusSweep",
-    "focus_sweep", "image_png", "preview_image", "figure_png", "plot_focus_sweep", "plot_patch_3d",
+    "focus_sweep", "image_png", "preview_png", "figure_png", "plot_focus_sweep", "plot_patch_3d",
     "plot_no_patch", "pyvista_patch_png",
     "ExploreHead",
 ]
@@ -308,23 +308,28 @@ def image_png(image, *, window=None) -> bytes:
     return buf.tobytes()
 
 
-def preview_image(preview) -> np.ndarray:
-    """A preview drawn at the sensor's size: 8-bit (512, 512), each preview pixel a block.
+def preview_png(preview, *, window=None) -> bytes:
+    """PNG bytes of a preview at its own size (8 bits), with a sensor ``window`` outlined.
 
     Parameters
     ----------
     preview : (512 // d, 512 // d) float array
         Grey levels, from :meth:`HeadDevice.grab_preview` (d one of
-        :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS`).
+        :data:`vsrlib.common.optics.PREVIEW_DECIMATIONS`); rounded and clipped to 0..255.
+    window : (row, col, height, width), optional
+        In sensor pixels; outlined round the preview pixels it covers.
     """
     preview = np.asarray(preview, float)
     n = preview.shape[0] if preview.ndim == 2 and preview.shape[0] == preview.shape[1] else 0
     if n == 0 or SENSOR_PX % n:
-        raise ValueError(f"preview_image needs a square preview whose side divides {SENSOR_PX}, "
+        raise ValueError(f"preview_png needs a square preview whose side divides {SENSOR_PX}, "
                          f"got shape {preview.shape}")
-    image = np.clip(np.rint(preview), 0, 255).astype(np.uint8)
-    # nearest neighbour by a power of two: preview pixel (i, j) fills rows d i.., cols d j..
-    return cv2.resize(image, (SENSOR_PX, SENSOR_PX), interpolation=cv2.INTER_NEAREST)
+    d = SENSOR_PX // n
+    if window is not None:
+        r, c, h, w = window
+        r0, c0 = r // d, c // d
+        window = (r0, c0, -(-(r + h) // d) - r0, -(-(c + w) // d) - c0)
+    return image_png(np.clip(np.rint(preview), 0, 255).astype(np.uint8), window=window)
 
 
 def figure_png(fig, *, dpi: int = 80) -> bytes:
@@ -556,8 +561,8 @@ class ExploreHead:
     controls : dict[str, ipywidgets widget]
         The motor sliders by name (:data:`CONTROLS`); set ``.value`` to command.
     images : dict[str, ipywidgets.Image]
-        The live left and right images (PNG, 512 x 512: a preview is drawn with each
-        of its pixels as a block).
+        The live left and right images (PNG: 512 x 512, or a preview's 128 x 128, which
+        the page draws at the same size).
     image_labels : dict[str, ipywidgets.HTML]
         The label over each image: the side and what is shown ("preview 1/4" or "full").
     shown : str
@@ -822,7 +827,7 @@ class ExploreHead:
         self._cancel_refine()   # these are the full frames a pending refinement would grab
         left, right = self.device.grab_pair()
         self.last_pair = (left, right)
-        self._show_images((left, right), "full")
+        self._show_images([image_png(image, window=self.window) for image in (left, right)], "full")
         self._show_criteria()
         self._show_status()
         return left, right
@@ -840,18 +845,18 @@ class ExploreHead:
         d = self.preview_decimation or 4
         pair = tuple(self.device.grab_preview(side, decimation=d) for side in SIDES)
         self.last_preview = pair
-        self._show_images(tuple(preview_image(p) for p in pair), f"preview 1/{d}")
+        self._show_images([preview_png(p, window=self.window) for p in pair], f"preview 1/{d}")
         r, c, h, w = self.window
         self.criteria_html.value = f"centre {h} x {w}: <i>waiting for the full frames</i>"
         self._show_status()
         return pair
 
-    def _show_images(self, pair, shown: str) -> None:
-        """Show 8-bit (512, 512) images, labelled with what they are ("full", "preview 1/d")."""
+    def _show_images(self, pngs, shown: str) -> None:
+        """Show the (left, right) PNGs, labelled with what they are ("full", "preview 1/d")."""
         self.shown = shown
-        for side, image in zip(SIDES, pair):
+        for side, png in zip(SIDES, pngs):
             self.image_labels[side].value = f"<b>{side}</b> <small>{shown}</small>"
-            self.images[side].value = image_png(image, window=self.window)
+            self.images[side].value = png
 
     def _show_criteria(self) -> None:
         if self.last_pair is None:

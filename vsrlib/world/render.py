@@ -67,7 +67,7 @@ from vsrlib.world.scene import Scene
 from vsrlib.common.transforms import rotate_vectors
 
 TILE = 32
-_PREVIEW_PAD = 4          # preview pixels cast past the region a preview asks for (see _GridCache)
+_PREVIEW_PAD = 2          # preview pixels cast past the region a preview asks for (see _GridCache)
 MAX_BLUR_PX = 160.0
 """Blur diameters are capped here (px), a third of the frame: a window blurred more is
 featureless anyway, and the cap only flattens the far tails of focus curves."""
@@ -184,33 +184,53 @@ class _PinholeCache:
 class _GridCache:
     """Stage-1 results of one camera pose on a preview's grid of d x d sensor blocks.
 
-    One block of the grid is kept, cast whole (previews are small, so tiles would cost
-    more in bookkeeping than they save) and cast again, grown, when a region asks for
-    more: every region it returns is a crop of the same rays.
+    One block of the grid is kept (previews are small: tiles would cost more in
+    bookkeeping than they save). A region that reaches past it grows it: only the rays
+    of the new ring are cast (each ray's result depends on that ray alone, so the block
+    is what one cast of all its rays would give).
     """
 
     def __init__(self, scene: Scene, cam2home: np.ndarray, zoom_m: float, decimation: int):
         self.scene, self.cam2home, self.zoom, self.decimation = scene, cam2home, zoom_m, decimation
-        self._block = None        # (r0, c0, h, w) of the grid, then its four arrays
-        self._arrays = ()
+        self._block = None        # (r0, c0, h, w) on the grid
+        self._arrays = ()         # depth, range, object id, radiance of the block
+
+    def _contains(self, r0: int, c0: int, h: int, w: int) -> bool:
+        b = self._block
+        return b is not None and b[0] <= r0 and b[1] <= c0 and r0 + h <= b[0] + b[2] and c0 + w <= b[1] + b[3]
 
     def region(self, r0: int, c0: int, h: int, w: int):
         """(depth, range, object_id, radiance) arrays of shape (h, w) for grid rows r0.., cols c0.."""
-        b = self._block
-        if b is None or not (b[0] <= r0 and b[1] <= c0 and r0 + h <= b[0] + b[2] and c0 + w <= b[1] + b[3]):
-            lo_r, lo_c, hi_r, hi_c = r0, c0, r0 + h, c0 + w
-            if b is not None:
-                lo_r, lo_c = min(lo_r, b[0]), min(lo_c, b[1])
-                hi_r, hi_c = max(hi_r, b[0] + b[2]), max(hi_c, b[1] + b[3])
-            # a few grid pixels more on each side: the blur margin grows a little at a time
-            lo_r, lo_c, hi_r, hi_c = lo_r - _PREVIEW_PAD, lo_c - _PREVIEW_PAD, hi_r + _PREVIEW_PAD, hi_c + _PREVIEW_PAD
-            rows, cols = np.mgrid[lo_r:hi_r, lo_c:hi_c]
-            out = _cast_pixels(self.scene, self.cam2home, self.zoom, rows.ravel(), cols.ravel(),
-                               decimation=self.decimation)
-            self._block = (lo_r, lo_c, hi_r - lo_r, hi_c - lo_c)
-            self._arrays = tuple(a.reshape(hi_r - lo_r, hi_c - lo_c) for a in out)
+        if not self._contains(r0, c0, h, w):
+            self._grow(r0, c0, h, w)
         ro, co = r0 - self._block[0], c0 - self._block[1]
         return tuple(np.ascontiguousarray(a[ro:ro + h, co:co + w]) for a in self._arrays)
+
+    def _grow(self, r0: int, c0: int, h: int, w: int) -> None:
+        lo_r, lo_c, hi_r, hi_c = r0, c0, r0 + h, c0 + w
+        old = self._block
+        if old is not None:
+            lo_r, lo_c = min(lo_r, old[0]), min(lo_c, old[1])
+            hi_r, hi_c = max(hi_r, old[0] + old[2]), max(hi_c, old[1] + old[3])
+        # a few grid pixels more on each side: the blur margin grows a little at a time
+        lo_r, lo_c, hi_r, hi_c = lo_r - _PREVIEW_PAD, lo_c - _PREVIEW_PAD, hi_r + _PREVIEW_PAD, hi_c + _PREVIEW_PAD
+        shape = (hi_r - lo_r, hi_c - lo_c)
+        if old is None:   # the first region: every ray of the block
+            rr, cc = (a.ravel() for a in np.mgrid[0:shape[0], 0:shape[1]])
+            out = _cast_pixels(self.scene, self.cam2home, self.zoom, rr + lo_r, cc + lo_c, decimation=self.decimation)
+            self._block, self._arrays = (lo_r, lo_c) + shape, tuple(a.reshape(shape) for a in out)
+            return
+        arrays = tuple(np.empty(shape, dtype) for dtype in (np.float64, np.float64, np.int16, np.float32))
+        todo = np.ones(shape, bool)
+        inner = (slice(old[0] - lo_r, old[0] - lo_r + old[2]), slice(old[1] - lo_c, old[1] - lo_c + old[3]))
+        for new, kept in zip(arrays, self._arrays):
+            new[inner] = kept
+        todo[inner] = False
+        rr, cc = np.nonzero(todo)
+        out = _cast_pixels(self.scene, self.cam2home, self.zoom, rr + lo_r, cc + lo_c, decimation=self.decimation)
+        for new, cast in zip(arrays, out):
+            new[rr, cc] = cast
+        self._block, self._arrays = (lo_r, lo_c) + shape, arrays
 
 
 # ------------------------------------------------------------------ stage 2: defocus
