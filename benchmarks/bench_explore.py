@@ -16,10 +16,11 @@ widest view, so the most surfaces, with the shallowest depth of field). The targ
 100 ms to the preview: a slider that answers later does not feel live. The explorer built
 without a preview (``preview_decimation=None``, the path before previews) is timed too.
 
-Then the moves are taken apart, to say where the time goes: a preview pair and a full pair
-grabbed at a new pose (ray casting, stage 1, then defocus, stage 2, and read noise) and at
+Then the moves are taken apart, to say where the time goes: a preview pair (1/4) and a full
+pair grabbed at a new pose (ray casting, stage 1, then defocus, stage 2, and read noise) and at
 the same pose with the focus moved (stage 2 and noise only; the difference is the ray
-casting), the read noise of a frame, and the PNG encoding of the two images for the widgets.
+casting), a coarser preview pair (1/8) at a new pose, the read noise of a full pair, and the
+PNG encoding of the two images for the widgets.
 Wall times are medians over the repeats; the CPU column is the process's CPU time (all
 threads), steadier when other jobs share the machine.
 """
@@ -124,6 +125,9 @@ def parts(scene, repeats: int) -> list:
         focus = median_times([lambda: new_focus(grab)] * repeats)
         rows += [(f"  {label}, new pose", *pose), (f"  {label}, same pose, new focus", *focus),
                  ("  = ray casting (the difference)", *(a - b for a, b in zip(pose, focus)))]
+    coarse = median_times([lambda: new_pose(lambda: [device.grab_preview(side, decimation=8) for side in SIDES])]
+                          * repeats)
+    rows.append(("  preview pair 1/8, new pose", *coarse))
     rr = np.arange(512)
     noise = [lambda k=k: [pixel_noise(k, cam, rr, rr) for cam in (0, 1)] for k in range(repeats)]
     rows.append(("  read noise of a full pair", *median_times(noise)))
