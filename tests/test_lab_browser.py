@@ -200,13 +200,27 @@ def choose(driver, menu: str, item: str, shot: str) -> None:
     _wait(entry, 20, f"{menu} > {item}", driver, shot)[0].click()
 
 
+def _accept_kernel_dialog(driver) -> bool:
+    """Under load JupyterLab may ask which kernel to start ("Select Kernel", the notebook's own
+    preselected); a person clicks Select, and so does the test. Never reports the kernel ready."""
+    from selenium.webdriver.common.by import By
+
+    for dialog in driver.find_elements(By.CSS_SELECTOR, ".jp-Dialog"):
+        if "Kernel" in dialog.text:
+            buttons = dialog.find_elements(By.CSS_SELECTOR, ".jp-Dialog-button.jp-mod-accept")
+            if buttons:
+                buttons[0].click()
+    return False
+
+
 def open_and_run_all(driver, base: str, name: str) -> None:
     """Open a notebook, wait for its kernel, choose Run > Run All Cells; assert every cell ran
     without an error (a screenshot of the page is saved either way)."""
     from selenium.webdriver.common.by import By
 
     driver.get(f"{base}/lab/tree/{name}.ipynb?token={TOKEN}")
-    _wait(lambda: _kernel_status(driver) == "idle", 180, f"the kernel of {name}", driver, name)
+    _wait(lambda: _accept_kernel_dialog(driver) or _kernel_status(driver) == "idle", 180, f"the kernel of {name}",
+          driver, name)
     choose(driver, "Run", "Run All Cells", name)
 
     def executed(prompt):
