@@ -154,6 +154,34 @@ def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
     return depth, pix, cell
 
 
+def _fixation_and_grids(device, calibration, fixation_point_home, left_cam2home, f_px: float, *, mode: str, grid,
+                        right_grid: bool) -> tuple:
+    """Where the fixation point lies in the left image, and the mode's focus grids (step 3's start).
+
+    Shared by the parallel and the verged pair. Returns ``(depth_m, pixel, cell, grid_left,
+    grid_right)``: the first three None without a fixation point, the grids None in the
+    frontal and uniform modes (``grid_right`` also without ``right_grid``).
+
+    Raises
+    ------
+    ValueError
+        The paper mode without a fixation point inside the left image.
+    """
+    shape = (device.sensor_px, device.sensor_px)
+    depth = pixel = cell = None
+    if fixation_point_home is not None:
+        depth, pixel, cell = _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid)
+    if mode == "paper" and cell is None:
+        raise ValueError(f"the paper mode needs fixation_point_home inside the left image; "
+                         f"{np.asarray(fixation_point_home).tolist()} projects outside it")
+    grid_left = grid_right = None
+    if mode in ("paper", "full_grid"):
+        grid_left = focus_grid(device, "left", calibration, grid=grid)
+        if right_grid:
+            grid_right = focus_grid(device, "right", calibration, grid=grid)
+    return depth, pixel, cell, grid_left, grid_right
+
+
 def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, half_width: int = 6,
                backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",)):
     """Seeded matching of a parallel pair: seeds -> prior -> disparity -> points.
@@ -472,21 +500,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     state = device.state
     left_cam2home = camera2home(state, "left")
     f_px = focal_length_px(state.zoom)
-    shape = (device.sensor_px, device.sensor_px)
-
-    fixation_cell = fixation_depth = fixation_pixel = None
-    if fixation_point_home is not None:
-        fixation_depth, fixation_pixel, fixation_cell = _fixation_in_left(fixation_point_home, left_cam2home, f_px,
-                                                                          shape, grid)
-    if mode == "paper" and fixation_cell is None:
-        raise ValueError(f"the paper mode needs fixation_point_home inside the left image; "
-                         f"{np.asarray(fixation_point_home).tolist()} projects outside it")
-
-    grid_left = grid_right = None
-    if mode in ("paper", "full_grid"):
-        grid_left = focus_grid(device, "left", calibration, grid=grid)
-        if right_grid:
-            grid_right = focus_grid(device, "right", calibration, grid=grid)
+    fixation_depth, fixation_pixel, fixation_cell, grid_left, grid_right = _fixation_and_grids(
+        device, calibration, fixation_point_home, left_cam2home, f_px, mode=mode, grid=grid, right_grid=right_grid)
     uniform_depth_m = f_px * BASELINE_M / float(uniform_disparity_px) if mode == "uniform" else None
     seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
                             relative_width=relative_width, min_confidence=min_confidence,
@@ -556,20 +571,11 @@ def _estimate_verged(device, calibration, *, fixation_point_home, mode, grid, zo
     rect = rectify_from_head(state)
     f_px = focal_length_px(state.zoom)
     shape = (device.sensor_px, device.sensor_px)
-    fixation_cell = fixation_depth = None
-    if fixation_point_home is not None:
-        fixation_depth, pixel, fixation_cell = _fixation_in_left(fixation_point_home, rect.left_cam2home, f_px, shape,
-                                                                 grid)
-    if mode == "paper" and fixation_cell is None:
-        raise ValueError(f"the paper mode needs fixation_point_home inside the left image; "
-                         f"{np.asarray(fixation_point_home).tolist()} projects outside it")
-    grid_left = grid_right = None
-    if mode in ("paper", "full_grid"):
-        grid_left = focus_grid(device, "left", calibration, grid=grid)
-        if right_grid:
-            grid_right = focus_grid(device, "right", calibration, grid=grid)
-        if fixation_cell is not None:
-            fixation_cell = fixation_cell_by_focus(pixel, grid_left.depth_m, fixation_depth, image_shape=shape)
+    fixation_depth, pixel, fixation_cell, grid_left, grid_right = _fixation_and_grids(
+        device, calibration, fixation_point_home, rect.left_cam2home, f_px, mode=mode, grid=grid,
+        right_grid=right_grid)
+    if grid_left is not None and fixation_cell is not None:
+        fixation_cell = fixation_cell_by_focus(pixel, grid_left.depth_m, fixation_depth, image_shape=shape)
     uniform = seed_options["uniform_disparity_px"]
     uniform_depth_m = f_px * BASELINE_M / float(uniform) if mode == "uniform" else None
     seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
