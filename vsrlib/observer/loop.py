@@ -35,12 +35,24 @@ Pi and P0, the directions tried, the last stereo pair) is one :class:`ScanState`
   larger step past the border (:func:`choose_visible_target`; Section 6.3: "the system
   compares this scene location with its internal surface map, and detects the occlusion
   before focusing the right camera. The system rotates again to the left").
+* **The unknown field** (:func:`select_step`, an extension): where the border offers no
+  target (every border direction mapped, occluded, excluded or tried), or before any
+  fixation has succeeded (no border yet: the paper's start found no focus peak, e.g. a
+  blank board at the image centre), the target is the view of the field that uncovers
+  most of its unknown part (criterion 8; a lattice of views over the field, its edges
+  included: :func:`vsrlib.observer.select.exploration.select_exploration_target`), at a
+  nominal range; the left camera ranges it by focus before anything else, and a view
+  where focus finds no peak is left for the next one. The paper's loop stopped there
+  with most of the field unknown and in reach.
 * **Step 2** (:func:`fixate_step`): the point the left camera found is fixated.
 * **Step 3** (:func:`estimate_and_merge`): the local surface is estimated, filtered and
   merged.
-* **Stop rules**: the loop ends after ``fixations`` fixations (a failed fixation is
-  logged with its reason and counts as one), when the field of interest is mapped, or
-  when no target remains; a first fixation that fails ends it too.
+* **Stop rules**: the loop ends after ``fixations`` fixations, the budget (a failed
+  fixation is logged with its reason and counts as one), when the field of interest is
+  mapped (``complete_fraction``), or when the *reachable* field is mapped: no border
+  target and no untried view of the field that would uncover ``min_new_cells`` unknown
+  cells (not mapped, not predicted hidden, not searched in vain). ``stop_reason`` says
+  which. A failed first fixation no longer ends the run: it is replaced like any other.
 
 The options are frozen dataclasses, checked when made: the weights of f
 (:class:`~vsrlib.observer.select.targets.TargetWeights`), the rules of step 1
@@ -124,10 +136,12 @@ from vsrlib.observer.estimate.merge_filter import (MergeFilterOptions, reliable_
                                                    searched_without_estimate, surface_patch)
 from vsrlib.observer.estimate.stereo import estimate_local_surface
 from vsrlib.observer.fixate import fixation as fixmod
-from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
+from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field, directions_from_angles
 from vsrlib.observer.map.io import save_map, write_ply
 from vsrlib.observer.map.occlusion import predict_occlusion
 from vsrlib.observer.map.surface_map import SurfaceMap
+from vsrlib.observer.select.exploration import (EXPLORATION_METHOD, nominal_range, select_exploration_target,
+                                                working_distances)
 from vsrlib.observer.select.map_check import map_occlusion_check
 from vsrlib.observer.select.targets import (DEFAULT_STEP_RAD, WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice, TargetWeights,
                                             select_target)
@@ -225,8 +239,8 @@ class SelectionOptions:
     max_fixation_retries : int
         How many times (0..20) a fixation that fails (Step 2: no focus range agreement,
         a target past the travel limits) is replaced by the next target f(P) ranks,
-        within the same fixation, before it is logged as failed. The first fixation is
-        not retried.
+        within the same fixation, before it is logged as failed. The first fixation's
+        replacements are views of the unknown field (there is no border yet).
     min_new_cells : int
         A fixation adding fewer new map cells than this (0..1e7; or failing) is
         unproductive: candidates within ``unproductive_radius`` of its border point,
@@ -468,7 +482,8 @@ def _occlusion_row(k: int, how: str, side: str, occluded, blocking, target) -> d
 
 
 def _fill_choice(row: dict, choice: TargetChoice, step: float, selections: int) -> None:
-    row.update(target_source="border", prediction_method=choice.prediction_method,
+    explored = choice.prediction_method == EXPLORATION_METHOD
+    row.update(target_source="exploration" if explored else "border", prediction_method=choice.prediction_method,
                border_azimuth_deg=math.degrees(choice.border_azimuth),
                border_elevation_deg=math.degrees(choice.border_elevation), step_deg=math.degrees(step),
                f=choice.f, term_range=choice.terms[0], term_current=choice.terms[1], term_first=choice.terms[2],
@@ -693,8 +708,25 @@ def directions_to_avoid(state: ScanState, step: FixationStep) -> np.ndarray:
     return avoid
 
 
+def _choose(calibration: LensCalibration, settings: RunSettings, state: ScanState, avoid: np.ndarray,
+            this_step: float, *, explore: bool) -> TargetChoice:
+    """One selection: the minimum of f on the map's border, or (``explore``) a view of the unknown field."""
+    options, weights = settings.selection, settings.weights
+    exclude_home, exclude_radius = state.exclusions(options.exclude_radius)
+    if explore:
+        distances = working_distances(calibration.at(fixmod.FIXATION_ZOOM_M))
+        return select_exploration_target(state.surface_map, state.current, field=settings.bounds,
+                                         range_m=nominal_range(state.surface_map, distances), avoid=avoid,
+                                         exclude_home=exclude_home, exclude_radius=exclude_radius, k2=weights.k2,
+                                         k4=weights.k4, min_new_cells=options.min_new_cells)
+    return select_target(state.surface_map, state.current, state.first_fixation_home, k1=weights.k1,
+                         k2=weights.k2, k3=weights.k3, step=this_step, field=settings.bounds, occlusion=avoid,
+                         exclude_home=exclude_home, exclude_radius=exclude_radius, k4=weights.k4,
+                         unmapped_per=options.unmapped_per)
+
+
 def choose_visible_target(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
-                          step: FixationStep, avoid: np.ndarray):
+                          step: FixationStep, avoid: np.ndarray, *, explore: bool = False):
     """The minimum of f that the map shows visible to both cameras, or None (Sections 5 step 1, 6.3).
 
     Each selection is checked against the map before the right camera is focused
@@ -713,6 +745,9 @@ def choose_visible_target(device, calibration: LensCalibration, settings: RunSet
         The fixation in progress (its row is filled in).
     avoid : (n_el, n_az) bool ndarray
         Directions not to choose (:func:`directions_to_avoid`).
+    explore : bool
+        Choose in the unknown field (:func:`vsrlib.observer.select.exploration.select_exploration_target`)
+        instead of on the map's border.
 
     Returns
     -------
@@ -724,14 +759,10 @@ def choose_visible_target(device, calibration: LensCalibration, settings: RunSet
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2, 5 (step 1) and 6.3 ("The
        system rotates again to the left").
     """
-    options, weights = settings.selection, settings.weights
+    options = settings.selection
     this_step = options.step
     for selection in range(1, options.max_map_retries + 2):
-        exclude_home, exclude_radius = state.exclusions(options.exclude_radius)
-        step.choice = select_target(state.surface_map, state.current, state.first_fixation_home, k1=weights.k1,
-                                    k2=weights.k2, k3=weights.k3, step=this_step, field=settings.bounds,
-                                    occlusion=avoid, exclude_home=exclude_home, exclude_radius=exclude_radius,
-                                    k4=weights.k4, unmapped_per=options.unmapped_per)
+        step.choice = _choose(calibration, settings, state, avoid, this_step, explore=explore)
         if not step.choice:
             return None
         _fill_choice(step.row, step.choice, this_step, selection)
@@ -745,7 +776,12 @@ def choose_visible_target(device, calibration: LensCalibration, settings: RunSet
         step.checks.append(check)
         step.row["frames_map_check"] += check.frames
         if not check.blocked:
-            return check.seen_point_home if check.seen_point_home is not None else step.choice.target_home
+            if check.seen_point_home is not None or not explore:
+                return check.seen_point_home if check.seen_point_home is not None else step.choice.target_home
+            # a view of the unknown field where focus finds nothing (no texture, or out of the
+            # calibrated range): its range stays unknown, so another view is chosen
+            state.exclude(step.choice.target_home, options.exclude_radius)
+            continue
         step.row["occlusions_map"] += 1
         state.occlusion_rows.append(_occlusion_row(step.k, "map", check.blocked_side, check.occluded_point_home,
                                                    check.blocking_point_home, step.choice.target_home))
@@ -758,8 +794,12 @@ def select_step(device, calibration: LensCalibration, settings: RunSettings, sta
                 step: FixationStep) -> str | None:
     """Step 1 of Section 5 for a later fixation: sets ``step.target``; returns a stop reason or None.
 
-    The loop stops when the field of interest is mapped (``complete_fraction``) or when
-    no target is left; a fixation whose targets the map all hid is logged as failed.
+    The target is the minimum of f on the map's border; where the border offers none (or
+    nothing has been fixated yet), a view of the unknown field
+    (:func:`vsrlib.observer.select.exploration.select_exploration_target`). The loop stops
+    when the field of interest is mapped (``complete_fraction``) or when neither is left
+    (the reachable field is mapped); a fixation whose targets the map all hid, or where
+    focus found no peak, is logged as failed.
 
     Parameters
     ----------
@@ -785,14 +825,20 @@ def select_step(device, calibration: LensCalibration, settings: RunSettings, sta
     if field_mapped_fraction(state.surface_map, settings.bounds) >= complete:
         return f"the field of interest is mapped ({complete:.0%} of its cells)"
     avoid = directions_to_avoid(state, step)
-    step.target = choose_visible_target(device, calibration, settings, state, step, avoid)
-    if step.target is not None:
-        return None
-    if step.checks or step.row["occlusions_map"]:
-        step.row["reason"] = (f"no target visible to both cameras: the map hid {step.row['occlusions_map']} "
-                              f"target(s) in {settings.selection.max_map_retries + 1} selection(s)")
-        return None
-    return f"no target left: {step.choice.reason if step.choice is not None else 'none'}"
+    # the map's border first (the paper's step 1); the unknown field when the border offers
+    # nothing, or before any fixation has succeeded (no border yet)
+    for explore in (False, True) if state.current is not None else (True,):
+        checks0, hidden0 = len(step.checks), step.row["occlusions_map"]
+        step.target = choose_visible_target(device, calibration, settings, state, step, avoid, explore=explore)
+        if step.target is not None:
+            return None
+        if len(step.checks) > checks0 or step.row["occlusions_map"] > hidden0:
+            no_peak = sum(c.seen_point_home is None for c in step.checks[checks0:])
+            step.row["reason"] = (f"no target visible to both cameras: the map hid "
+                                  f"{step.row['occlusions_map'] - hidden0} target(s) and focus found no peak at "
+                                  f"{no_peak} in {settings.selection.max_map_retries + 1} selection(s)")
+            return None
+    return step.choice.reason if step.choice is not None else "no target left"
 
 
 def fixate_step(device, calibration: LensCalibration, settings: RunSettings, step: FixationStep):
@@ -830,10 +876,9 @@ def _select_and_fixate(device, calibration: LensCalibration, settings: RunSettin
 
     Returns a stop reason, or None when the fixation is done (fixated or failed).
     """
-    tries = 1 + (settings.selection.max_fixation_retries if step.k > 1 else 0)
-    for fixation_try in range(tries):
+    for fixation_try in range(1 + settings.selection.max_fixation_retries):
         step.prediction = step.choice = step.target = None
-        if step.k == 1:
+        if step.k == 1 and fixation_try == 0:
             step.target = first_target(settings.start, step.row)
         else:
             stop_reason = select_step(device, calibration, settings, state, step)
@@ -847,6 +892,10 @@ def _select_and_fixate(device, calibration: LensCalibration, settings: RunSettin
         # the fixation failed: the target and the point reached are not chosen again, and
         # another target is selected for this fixation (its frames count here)
         step.row["fixation_retries"] = fixation_try + 1
+        if step.k == 1 and fixation_try == 0 and step.record is not None:
+            # the paper's start failed: its direction (the head's at the start) is not tried again
+            start = step.record.initial_state
+            state.exclude(directions_from_angles(start.pan, start.tilt), settings.selection.exclude_radius)
         state.exclude_known((step.choice.target_home if step.choice else None,
                              step.record.fixation_point_home if step.record is not None else None),
                             settings.selection.exclude_radius)
@@ -1111,8 +1160,8 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     Notes
     -----
     The run is deterministic: the same device seed and parameters give the same maps
-    and log (the ``seconds`` column aside). The first fixation failing ends the run
-    (there is no map to choose a target from).
+    and log (the ``seconds`` column aside). A first fixation that fails is replaced by
+    views of the unknown field (there is no map border to choose from yet).
 
     References
     ----------
@@ -1147,9 +1196,6 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
             _close_row(device, settings, state, step, run)
             bar.update(1)
             bar.set_postfix_str(f"mapped {step.row['field_mapped_fraction']:.0%} of the field")
-            if state.first_fixation_home is None:
-                run.stop_reason = f"the first fixation failed: {step.row['reason']}"
-                break
     finally:
         bar.close()
     run.log = pd.DataFrame(state.rows, columns=list(LOG_COLUMNS))
