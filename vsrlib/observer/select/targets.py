@@ -25,6 +25,14 @@ with ``k4``: candidates are then ranked by f + k4 (1 - U), U the unmapped share 
 field in the wide view about the new viewing direction (:func:`unmapped_view_fraction`);
 the paper's f and its three terms are still reported as such.
 
+Criteria 2 ("2D image characteristics") and 5 ("object boundaries"), which the paper left
+for "a later version", can be added the same way with ``k5`` and ``k6``
+(:mod:`vsrlib.observer.select.image_structure`): k5 (1 - S2), S2 the texture the last wide
+left image shows about the candidate, and k6 (1 - S5), S5 1 when the candidate's border
+cell lies on the nearer side of an object boundary in the map and 0 on the farther side
+(0.5 off any boundary). Both weights default to 0, the paper's and the loop's ranking.
+Criterion 3 (temporal change) needs a moving scene and is not built.
+
 The platform centre is the home origin (pan and tilt rotate about it), so ranges and
 angles are taken about the home origin. To fixate a target symmetrically, as the
 paper did, the platform pans to its azimuth and tilts to its elevation, and each
@@ -44,11 +52,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsrlib.common import head as _head
+from vsrlib.common.head import ZOOM_MIN_M
 from vsrlib.common.validate import check_number, check_point3
 from vsrlib.observer.map.field import check_field, directions_from_angles
+from vsrlib.observer.map.checks import check_rigid_transform
 from vsrlib.observer.map.occlusion import OcclusionPrediction, count_occluders
 from vsrlib.observer.map.range_prediction import RangePrediction, predict_range
 from vsrlib.observer.map.surface_map import SurfaceMap
+from vsrlib.observer.select.image_structure import (DEFAULT_BOUNDARY_RADIUS_RAD, boundary_score, check_image,
+                                                    image_structure_score)
 
 __all__ = ["DEFAULT_K1_PER_M", "DEFAULT_K2_PER_RAD", "DEFAULT_K3_PER_RAD", "DEFAULT_K4", "DEFAULT_STEP_RAD",
            "WIDE_VIEW_HALF_WIDTH_RAD", "TargetWeights", "TargetChoice", "select_target", "angle_between",
@@ -84,7 +96,7 @@ so this is the half-width of the region a fixation can map (criterion 8 of Secti
 
 @dataclass(frozen=True)
 class TargetWeights:
-    """The weights of f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) and of criterion 8 (Section 4.1.2).
+    """The weights of f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) and of criteria 8, 2 and 5 (Section 4.1.2).
 
     Checked on creation: every weight a finite number >= 0, and k1, k2, k3 not all zero.
 
@@ -101,6 +113,16 @@ class TargetWeights:
         of the visual field"): candidates are ranked by f + k4 (1 - U), U the unmapped
         share of the in-field directions in the view at 17.5 mm about the new viewing
         direction (:func:`unmapped_view_fraction`); 0 ranks by f alone.
+    k5 : float, dimensionless
+        Weight of criterion 2 ("2D image characteristics"): k5 (1 - S2) is added, S2 in
+        0..1 the texture the last wide left image shows about the candidate
+        (:func:`vsrlib.observer.select.image_structure.image_structure_score`). Default 0
+        (not computed): the paper's model, which used geometry only.
+    k6 : float, dimensionless
+        Weight of criterion 5 ("object boundaries"): k6 (1 - S5) is added, S5 in 0..1 the
+        share of the cells across a depth jump next to the candidate's border cell that lie
+        behind it (:func:`vsrlib.observer.select.image_structure.boundary_score`; 0.5 off a
+        boundary). Default 0 (not computed).
 
     Raises
     ------
@@ -109,17 +131,19 @@ class TargetWeights:
 
     References
     ----------
-    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2 (criteria 1, 6, 7, 8) and
-       5 (step 1).
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2 (criteria 1, 2, 5, 6, 7, 8)
+       and 5 (step 1).
     """
 
     k1: float = DEFAULT_K1_PER_M
     k2: float = DEFAULT_K2_PER_RAD
     k3: float = DEFAULT_K3_PER_RAD
     k4: float = DEFAULT_K4
+    k5: float = 0.0
+    k6: float = 0.0
 
     def __post_init__(self):
-        for name in ("k1", "k2", "k3", "k4"):
+        for name in ("k1", "k2", "k3", "k4", "k5", "k6"):
             object.__setattr__(self, name, check_number(name, getattr(self, name), lo=0.0))
         if self.k1 == self.k2 == self.k3 == 0:
             raise ValueError("k1, k2 and k3 are all zero: f(P) would not rank the candidates")
@@ -177,9 +201,26 @@ class TargetChoice:
         k4 (1 - U(T)) (dimensionless; 0 when ``k4`` is 0).
     k4 : float
         The weight of that term (dimensionless).
+    image_structure : float
+        S2 of criterion 2, 0..1: the texture the last wide image shows about the
+        candidate (:func:`~vsrlib.observer.select.image_structure.image_structure_score`);
+        NaN when it was not computed (``k5`` 0 or no image).
+    term_image : float
+        k5 (1 - S2) (dimensionless; 0 when not computed).
+    k5 : float
+        The weight of that term (dimensionless).
+    boundary : float
+        S5 of criterion 5, 0..1: 1 on the nearer side of an object boundary, 0 on the
+        farther, 0.5 off a boundary
+        (:func:`~vsrlib.observer.select.image_structure.boundary_score`); NaN when it was
+        not computed (``k6`` 0).
+    term_boundary : float
+        k6 (1 - S5) (dimensionless; 0 when not computed).
+    k6 : float
+        The weight of that term (dimensionless).
     score : float
-        f + k4 (1 - U(T)), what the candidates were ranked by (equal to ``f`` when
-        ``k4`` is 0).
+        f + k4 (1 - U(T)) + k5 (1 - S2) + k6 (1 - S5), what the candidates were ranked by
+        (equal to ``f`` when ``k4``, ``k5`` and ``k6`` are 0).
     candidates_considered : int
         Border cells examined.
     candidates_valid : int
@@ -212,6 +253,12 @@ class TargetChoice:
     unmapped_fraction: float = math.nan
     term_unmapped: float = 0.0
     k4: float = 0.0
+    image_structure: float = math.nan
+    term_image: float = 0.0
+    k5: float = 0.0
+    boundary: float = math.nan
+    term_boundary: float = 0.0
+    k6: float = 0.0
     score: float = math.nan
     candidates_considered: int = 0
     candidates_valid: int = 0
@@ -443,6 +490,45 @@ def _unmapped_term(surface_map: SurfaceMap, az_t, el_t, valid, weights: TargetWe
     return U, term_u
 
 
+def _image_view(image, cam2home, zoom_m, valid) -> dict | None:
+    """The wide image of criterion 2 with its pose, zoom and mask, checked (select_target's names), or None."""
+    if image is None:
+        if cam2home is not None or valid is not None:
+            raise ValueError("image_cam2home and image_valid go with an image: image is None")
+        return None
+    if cam2home is None:
+        raise ValueError("image_cam2home must be given with image: the 4 x 4 pose of the camera that grabbed it")
+    image, valid = check_image(image, valid, name="image", valid_name="image_valid")
+    return {"image": image, "cam2home": check_rigid_transform("image_cam2home", cam2home),
+            "zoom_m": check_number("image_zoom_m", zoom_m, lo=0.0, hi=1.0, lo_open=True),
+            "valid": valid}
+
+
+def _structure_terms(surface_map: SurfaceMap, border, az_t, el_t, valid, weights: TargetWeights, *,
+                     view: dict | None, boundary_radius: float) -> tuple:
+    """Criteria 2 and 5 of the valid candidates: (S2, k5 (1 - S2), S5, k6 (1 - S5)), each (N,).
+
+    A pair is (None, None) when its term is not computed (weight 0, or no image for
+    criterion 2); otherwise S is NaN and the term 0 for the candidates the skip rules dropped.
+    Criterion 2 looks at each step-out direction at its border point's range.
+    """
+    s2 = t2 = s5 = t5 = None
+    n = len(az_t)
+    if weights.k5 > 0 and view is not None:
+        s2, t2 = np.full(n, math.nan), np.zeros(n)
+        if valid.size:
+            P = directions_from_angles(az_t[valid], el_t[valid]) * border.range[valid, None]
+            s2[valid] = image_structure_score(view["image"], view["cam2home"], P, zoom_m=view["zoom_m"],
+                                              valid=view["valid"])
+            t2[valid] = weights.k5 * (1.0 - s2[valid])
+    if weights.k6 > 0:
+        s5, t5 = np.full(n, math.nan), np.zeros(n)
+        if valid.size:
+            s5[valid] = boundary_score(surface_map, border.rows[valid], border.cols[valid], radius=boundary_radius)
+            t5[valid] = weights.k6 * (1.0 - s5[valid])
+    return s2, t2, s5, t5
+
+
 def _hidden_from_a_camera(cloud: np.ndarray, target: np.ndarray, pan: float, tilt: float, resolution: float) -> bool:
     """Whether the map hides ``target`` from either camera at the pan and tilt that fixate it."""
     left_o, right_o = _optic_points(pan, tilt)
@@ -498,12 +584,21 @@ def _no_choice_reason(n_valid: int, tried: int, max_tries: int) -> str:
     return "no candidate left: extrapolation failed or the map hides every target"
 
 
-def _chosen_target(chosen: tuple, border, criterion: tuple, U: np.ndarray, term_u: np.ndarray,
+def _chosen_target(chosen: tuple, border, criterion: tuple, U: np.ndarray, term_u: np.ndarray, structure: tuple,
                    weights: TargetWeights, common: dict) -> TargetChoice:
-    """The TargetChoice of the chosen candidate, with the terms of f and of criterion 8."""
+    """The TargetChoice of the chosen candidate, with the terms of f and of criteria 8, 2 and 5."""
     idx, target, pan, tilt, vergence, method = chosen
     R, A_i, A_0, _ = criterion
     terms = (weights.k1 * R[idx], weights.k2 * A_i[idx], weights.k3 * A_0[idx])
+    score = sum(terms) + term_u[idx]
+    s2, t2, s5, t5 = structure
+    extra = {}
+    if t2 is not None:
+        extra.update(image_structure=float(s2[idx]), term_image=float(t2[idx]))
+        score = score + t2[idx]
+    if t5 is not None:
+        extra.update(boundary=float(s5[idx]), term_boundary=float(t5[idx]))
+        score = score + t5[idx]
     return TargetChoice(
         found=True, reason=f"minimum of f on the border ({method} extrapolation)", target_home=target,
         target_azimuth=pan, target_elevation=tilt, target_range=float(np.linalg.norm(target)), vergence=vergence,
@@ -511,8 +606,7 @@ def _chosen_target(chosen: tuple, border, criterion: tuple, U: np.ndarray, term_
         border_azimuth=float(border.azimuth[idx]), border_elevation=float(border.elevation[idx]),
         outward=border.outward[idx].copy(), range_m=float(R[idx]), angle_current_rad=float(A_i[idx]),
         angle_first_rad=float(A_0[idx]), terms=tuple(float(t) for t in terms), f=float(sum(terms)),
-        unmapped_fraction=float(U[idx]), term_unmapped=float(term_u[idx]),
-        score=float(sum(terms) + term_u[idx]), **common)
+        unmapped_fraction=float(U[idx]), term_unmapped=float(term_u[idx]), score=float(score), **extra, **common)
 
 
 def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation_home, *,
@@ -520,15 +614,18 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
                   step: float = DEFAULT_STEP_RAD, field=None, occlusion=None, check_line_of_sight: bool = True,
                   exclude_home=None, exclude_radius=math.radians(0.5), min_hole_cells: int = 25,
                   min_region_cells: int = 10, max_tries: int = 200, k4: float = 0.0,
-                  view_half_width: float = WIDE_VIEW_HALF_WIDTH_RAD, unmapped_per: str = "field") -> TargetChoice:
+                  view_half_width: float = WIDE_VIEW_HALF_WIDTH_RAD, unmapped_per: str = "field", k5: float = 0.0,
+                  image=None, image_cam2home=None, image_zoom_m: float = ZOOM_MIN_M, image_valid=None,
+                  k6: float = 0.0, boundary_radius: float = DEFAULT_BOUNDARY_RADIUS_RAD) -> TargetChoice:
     """Choose the next target on the border of the map (Sections 4.1.2 and 5, step 1).
 
     The steps: the candidates are the map's border cells, each stepped ``step`` past the
     border (:meth:`SurfaceMap.border`); the skip rules drop step-out directions past the
     limits, outside the field or the grid, mapped, occluded or excluded; the criterion
-    f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) (+ k4 (1 - U(T)), criterion 8) ranks the
-    rest; and the first in that order whose range the map extrapolates, within the
-    vergence limit and not hidden by the map from a camera, is the choice.
+    f(P) = k1 R(P) + k2 A(P, Pi) + k3 A(P, P0) (+ k4 (1 - U(T)), criterion 8; + k5 (1 - S2),
+    criterion 2; + k6 (1 - S5), criterion 5) ranks the rest; and the first in that order
+    whose range the map extrapolates, within the vergence limit and not hidden by the map
+    from a camera, is the choice.
 
     Parameters
     ----------
@@ -579,6 +676,29 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
         of the view's in-field cells, or of all its cells (then a view half outside the
         field uncovers half as much, and the ``occlusion`` cells, known hidden or
         searched in vain, do not count as uncoverable).
+    k5 : float, dimensionless
+        Weight of the criterion-2 term k5 (1 - S2) (2D image characteristics), S2 in 0..1
+        the texture ``image`` shows in a window about each candidate's step-out direction
+        at its border point's range
+        (:func:`vsrlib.observer.select.image_structure.image_structure_score`). 0 (the
+        default) or no ``image``: not computed, the term is 0.
+    image : (H, W) uint8 ndarray, optional
+        The last wide (17.5 mm) left image the observer grabbed (``LocalSurface.left``).
+    image_cam2home : (4, 4) float ndarray, optional
+        Its camera's pose (``LocalSurface.left_cam2home``); required with ``image``.
+    image_zoom_m : float, m
+        Its focal length (default 17.5 mm; ``LocalSurface.state.zoom``).
+    image_valid : (H, W) bool ndarray, optional
+        Its pixels that hold image (a rectified image's ``Rectification.valid_left``);
+        None: all.
+    k6 : float, dimensionless
+        Weight of the criterion-5 term k6 (1 - S5) (object boundaries), S5 in 0..1 the
+        share of the map's cells across a depth jump near the candidate's border cell that
+        lie behind it, 0.5 off a boundary
+        (:func:`vsrlib.observer.select.image_structure.boundary_score`). 0 (the default):
+        not computed.
+    boundary_radius : float, rad
+        The radius of that neighbourhood (default 2 deg).
 
     Returns
     -------
@@ -604,12 +724,15 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
         raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
     Pi = _direction_point("current_fixation_home", current_fixation_home)
     P0 = _direction_point("first_fixation_home", first_fixation_home)
-    weights = TargetWeights(k1=k1, k2=k2, k3=k3, k4=k4)
+    weights = TargetWeights(k1=k1, k2=k2, k3=k3, k4=k4, k5=k5, k6=k6)
     step = _check_step(step)
     bounds = check_field(field) if field is not None else None
     occluded = _occlusion_mask(occlusion, surface_map)
     exclude_dirs, radii = _exclusions(exclude_home, exclude_radius)
     max_tries = check_number("max_tries", max_tries, lo=1, integer=True)
+    view = _image_view(image, image_cam2home, image_zoom_m, image_valid)
+    boundary_radius = check_number("boundary_radius", boundary_radius, lo=surface_map.resolution,
+                                   hi=math.radians(20.0))
 
     border = surface_map.border(min_hole_cells=min_hole_cells, min_region_cells=min_region_cells)
     if len(border) == 0:
@@ -624,13 +747,19 @@ def select_target(surface_map: SurfaceMap, current_fixation_home, first_fixation
     criterion = _criterion(border.points_home, Pi, P0, weights)
     U, term_u = _unmapped_term(surface_map, az_t, el_t, valid, weights, bounds=bounds, occluded=occluded,
                                view_half_width=view_half_width, unmapped_per=unmapped_per)
+    structure = _structure_terms(surface_map, border, az_t, el_t, valid, weights, view=view,
+                                 boundary_radius=boundary_radius)
     score = criterion[3] + term_u
+    for term in (structure[1], structure[3]):
+        if term is not None:
+            score = score + term
     # ties broken by grid order so the choice is deterministic
     order = valid[np.lexsort((border.rows[valid] * surface_map.shape[1] + border.cols[valid], score[valid]))]
     chosen, tried = _first_passing(surface_map, border, order, az_t, el_t, skipped, max_tries=max_tries,
                                    check_line_of_sight=check_line_of_sight)
-    common = dict(weights=weights.f_weights, k4=weights.k4, candidates_considered=len(border),
-                  candidates_valid=int(valid.size), candidates_tried=tried, skipped=skipped)
+    common = dict(weights=weights.f_weights, k4=weights.k4, k5=weights.k5, k6=weights.k6,
+                  candidates_considered=len(border), candidates_valid=int(valid.size), candidates_tried=tried,
+                  skipped=skipped)
     if chosen is None:
         return TargetChoice(found=False, reason=_no_choice_reason(valid.size, tried, max_tries), **common)
-    return _chosen_target(chosen, border, criterion, U, term_u, weights, common)
+    return _chosen_target(chosen, border, criterion, U, term_u, structure, weights, common)
