@@ -73,6 +73,8 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "focus"\nnoise_sigma = "loud"\n', r"noise_sigma must be a number of grey levels"),
     ('[[grid]]\nstage = "reconstruct"\nscene = "no/such/scene.toml"\n', r"cannot read the scene file 'no/such"),
     ('[[grid]]\nstage = "reconstruct"\nmode = "stereo"\n', r"mode must be one of \['paper', 'full_grid'\]"),
+    ('[[grid]]\nstage = "reconstruct"\nstereo = "crossed"\n', r"stereo must be one of \['reset', 'verged'\]"),
+    ('[[grid]]\nstage = "focus"\nstereo = "verged"\n', r"stage 'focus' takes .* not \['stereo'\]"),
     ('[[grid]\nstage = "focus"\n', r"not valid TOML"),
     ('', r"needs at least one \[\[grid\]\] block"),
 ])
@@ -88,6 +90,19 @@ def test_a_changed_scene_file_makes_new_tasks(tmp_path):
     before = load_sweep_config(path).task_ids
     scene.write_text(scene.read_text() + "\n# edited\n")
     assert load_sweep_config(path).task_ids != before
+
+
+def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
+    """``stereo`` came after the gallery sweep had run: at its default ('reset') a task keeps the id it had."""
+    from vsrlib.study.sweep_config import complete_task, task_id
+    block = '[[grid]]\nstage = "reconstruct"\nscene = "%s"\n' % (REPO / "scenes" / "lab.toml")
+    plain = load_sweep_config(_config(tmp_path, block))
+    both = load_sweep_config(_config(tmp_path, block + 'stereo = ["reset", "verged"]\n', name="u"))
+    assert both.task_ids[0] == plain.task_ids[0] and both.task_ids[1] != plain.task_ids[0]
+    old_task = {k: v for k, v in plain.tasks[0].items() if k != "stereo"}        # a row written before
+    assert task_id(old_task, plain.payloads[plain.task_ids[0]]) == plain.task_ids[0]
+    assert complete_task(old_task)["stereo"] == "reset"
+    assert complete_task({"stage": "focus", "seed": 0})["stereo"] is None
 
 
 # --------------------------------------------------------------------- the engine

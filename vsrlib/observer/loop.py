@@ -129,7 +129,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from vsrlib.common.head import MotorLimitError, camera2home
+from vsrlib.common.head import ZOOM_MIN_M, MotorLimitError, camera2home
 from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.observer.estimate.merge_filter import (MergeFilterOptions, reliable_stereo_points,
@@ -185,7 +185,8 @@ LOG_COLUMNS = (
     "fixation", "success", "reason", "target_source",
     "target_x_m", "target_y_m", "target_z_m", "target_azimuth_deg", "target_elevation_deg", "target_range_m",
     "prediction_method", "border_azimuth_deg", "border_elevation_deg", "step_deg",
-    "f", "term_range", "term_current", "term_first", "unmapped_fraction", "term_unmapped", "score",
+    "f", "term_range", "term_current", "term_first", "unmapped_fraction", "term_unmapped",
+    "image_structure", "term_image", "boundary", "term_boundary", "score",
     "selections", "fixation_retries",
     "fixation_x_m", "fixation_y_m", "fixation_z_m", "fixation_azimuth_deg", "fixation_elevation_deg",
     "fixation_range_m", "pan_deg", "tilt_deg", "vergence_deg",
@@ -487,7 +488,9 @@ def _fill_choice(row: dict, choice: TargetChoice, step: float, selections: int) 
                border_azimuth_deg=math.degrees(choice.border_azimuth),
                border_elevation_deg=math.degrees(choice.border_elevation), step_deg=math.degrees(step),
                f=choice.f, term_range=choice.terms[0], term_current=choice.terms[1], term_first=choice.terms[2],
-               unmapped_fraction=choice.unmapped_fraction, term_unmapped=choice.term_unmapped, score=choice.score,
+               unmapped_fraction=choice.unmapped_fraction, term_unmapped=choice.term_unmapped,
+               image_structure=choice.image_structure, term_image=choice.term_image, boundary=choice.boundary,
+               term_boundary=choice.term_boundary, score=choice.score,
                selections=selections, candidates_avoided=int(choice.skipped.get("occluded", 0)),
                candidates_line_of_sight=int(choice.skipped.get("line_of_sight", 0)))
 
@@ -585,6 +588,9 @@ class ScanState:
         exclusion radii (rad; wider round unproductive fixations).
     last_pair : tuple or None
         (log row, left_cam2home, right_cam2home, zoom) of the last stereo pair.
+    last_wide_view : tuple or None
+        (left image, left_cam2home, zoom, valid mask or None) of the last stereo pair: the
+        image criterion 2 of the target selection reads (weight ``k5``).
     rows, occlusion_rows : list of dict
         The log rows so far.
     """
@@ -597,6 +603,7 @@ class ScanState:
     excluded: list = field(default_factory=list)
     excluded_radii: list = field(default_factory=list)
     last_pair: tuple | None = None
+    last_wide_view: tuple | None = None
     rows: list = field(default_factory=list)
     occlusion_rows: list = field(default_factory=list)
 
@@ -719,10 +726,12 @@ def _choose(calibration: LensCalibration, settings: RunSettings, state: ScanStat
                                          range_m=nominal_range(state.surface_map, distances), avoid=avoid,
                                          exclude_home=exclude_home, exclude_radius=exclude_radius, k2=weights.k2,
                                          k4=weights.k4, min_new_cells=options.min_new_cells)
+    image, cam2home, zoom, valid = state.last_wide_view or (None, None, ZOOM_MIN_M, None)
     return select_target(state.surface_map, state.current, state.first_fixation_home, k1=weights.k1,
                          k2=weights.k2, k3=weights.k3, step=this_step, field=settings.bounds, occlusion=avoid,
                          exclude_home=exclude_home, exclude_radius=exclude_radius, k4=weights.k4,
-                         unmapped_per=options.unmapped_per)
+                         unmapped_per=options.unmapped_per, k5=weights.k5, k6=weights.k6, image=image,
+                         image_cam2home=cam2home, image_zoom_m=zoom, image_valid=valid)
 
 
 def choose_visible_target(device, calibration: LensCalibration, settings: RunSettings, state: ScanState,
@@ -957,6 +966,8 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
                         cells_rejected=report.n_rejected)
     state.searched |= searched_without_estimate(surface, keep, state.surface_map, half_width=settings.half_width)
     state.last_pair = (step.k - 1, surface.left_cam2home, camera2home(surface.state, "right"), surface.state.zoom)
+    state.last_wide_view = (surface.left, surface.left_cam2home, surface.state.zoom,
+                            None if surface.rectification is None else surface.rectification.valid_left)
     step.surface = surface
 
 
@@ -1082,7 +1093,7 @@ def _parameters(settings: RunSettings) -> dict:
             "start": start if isinstance(start, str) else np.asarray(start).tolist(),
             "max_map_retries": s.max_map_retries, "max_fixation_retries": s.max_fixation_retries,
             "exclude_radius_rad": s.exclude_radius, "clearance_rad": s.clearance,
-            "complete_fraction": s.complete_fraction, "k4": w.k4, "min_new_cells": s.min_new_cells,
+            "complete_fraction": s.complete_fraction, "k4": w.k4, "k5": w.k5, "k6": w.k6, "min_new_cells": s.min_new_cells,
             "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
             "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
             "unmapped_per": s.unmapped_per}

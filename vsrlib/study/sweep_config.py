@@ -17,6 +17,7 @@ product of its lists::
     noise_sigma = [1.0]                    # grey levels
     mode = ["paper", "full_grid"]
     fixations = 6
+    stereo = ["reset", "verged"]           # the stereo pair: the paper's reset vergence or verged
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -39,23 +40,32 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "SweepConfigError", "SweepConfig",
-           "load_sweep_config", "expand_block", "task_id"]
+__all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
+           "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
-PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
+PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
+
+STEREO_PAIRS = ("reset", "verged")
+"""Values of ``stereo``: the paper's pair at zero vergence (reset after fixation, Section
+6.2) or the verged pair the fixation registered (the paper's future work)."""
 
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
-    "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6},
+    "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6},
 }
 """Each stage's parameters and their defaults."""
+
+LATER_PARAMETERS = ("stereo",)
+"""Parameters added after sweeps had been run: at their stage's default they are left out of
+a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
+and :func:`complete_task` fills them into those rows' tasks."""
 
 
 class SweepConfigError(ValueError):
@@ -93,9 +103,23 @@ class SweepConfig:
         return list(self.payloads)
 
 
+def complete_task(task: dict) -> dict:
+    """``task`` with every :data:`PARAMETER_COLUMNS` key, the stage's default where a later one is missing."""
+    defaults = STAGE_PARAMETERS.get(task.get("stage"), {})
+    full = dict.fromkeys(PARAMETER_COLUMNS)
+    full.update({name: defaults.get(name) for name in LATER_PARAMETERS})
+    full.update(task)
+    return full
+
+
 def task_id(task: dict, payload: dict) -> str:
-    """A 16-hex-digit identity of a task: its parameters, the files' text and :data:`STAGE_VERSION`."""
-    text = json.dumps({"task": task, "files": payload, "version": STAGE_VERSION}, sort_keys=True)
+    """A 16-hex-digit identity of a task: its parameters, the files' text and :data:`STAGE_VERSION`.
+
+    A parameter of :data:`LATER_PARAMETERS` at its stage's default (or None) is left out.
+    """
+    defaults = STAGE_PARAMETERS.get(task.get("stage"), {})
+    hashed = {k: v for k, v in task.items() if not (k in LATER_PARAMETERS and v in (None, defaults.get(k)))}
+    text = json.dumps({"task": hashed, "files": payload, "version": STAGE_VERSION}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -132,6 +156,8 @@ def _check_value(name: str, value, where: str):
         from vsrlib.observer.loop import MODES
         if value not in MODES:
             _fail(where, f"mode must be one of {list(MODES)}, got {value!r}")
+    if name == "stereo" and value not in STEREO_PAIRS:
+        _fail(where, f"stereo must be one of {list(STEREO_PAIRS)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

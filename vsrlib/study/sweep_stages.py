@@ -12,7 +12,9 @@ so a row's names are the notebook's ``metrics.json`` names:
 * ``fixation`` (notebook 03): the paper's first fixation (the left image centre).
 * ``reconstruct`` (notebook 05): the whole loop of Section 5 in the task's mode; the row
   also carries the first fixation's figures (``first_fixation.*``, notebook 03's names)
-  and the first local surface's (``first_patch.*``, notebook 04's patch names).
+  and the first local surface's (``first_patch.*``, notebook 04's patch names). Its
+  ``stereo`` parameter picks the stereo pair: ``reset`` (the paper's, vergence reset to
+  zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``).
 * ``ablation`` (notebook 07): every single cue beside the integrated map.
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
@@ -138,7 +140,9 @@ def _reconstruct(task: dict, payload: dict) -> dict:
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
-    run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"], progress=False)
+    stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset"}
+    run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
+                      stereo_options=stereo_options, progress=False)
     metrics = reconstruction_metrics(world, run)
     if run.records and run.records[0] is not None:
         metrics["first_fixation"] = fixation_metrics(world, run.records[0])

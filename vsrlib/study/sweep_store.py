@@ -23,7 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from vsrlib.common.files import atomic_write_text
-from vsrlib.study.sweep_config import PARAMETER_COLUMNS
+from vsrlib.study.sweep_config import PARAMETER_COLUMNS, complete_task
 
 __all__ = ["SweepStore", "table_frame", "write_tables"]
 
@@ -77,7 +77,7 @@ def table_frame(records: list) -> pd.DataFrame:
     A figure with a parameter's name gets the suffix ``_run`` (``fixations_run``: the
     fixations the run made; the ``fixations`` column is the number asked for).
     """
-    rows = [{"task_id": r["task_id"], **{k: r["task"].get(k) for k in PARAMETER_COLUMNS},
+    rows = [{"task_id": r["task_id"], **{k: complete_task(r["task"]).get(k) for k in PARAMETER_COLUMNS},
              **{_figure_name(k): v for k, v in r["row"].items()}} for r in records if r["status"] == "ok"]
     figures = sorted({_figure_name(k) for r in records if r["status"] == "ok" for k in r["row"]})
     return _typed(pd.DataFrame(rows, columns=["task_id", *PARAMETER_COLUMNS, *figures]))
@@ -89,13 +89,13 @@ def _typed(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def _failures_frame(records: list) -> pd.DataFrame:
-    rows = [{"task_id": r["task_id"], **{k: r["task"].get(k) for k in PARAMETER_COLUMNS}, "error": r["error"]}
+    rows = [{"task_id": r["task_id"], **{k: complete_task(r["task"]).get(k) for k in PARAMETER_COLUMNS}, "error": r["error"]}
             for r in records if r["status"] != "ok"]
     return _typed(pd.DataFrame(rows, columns=["task_id", *PARAMETER_COLUMNS, "error"]))
 
 
 def _timings_frame(records: list) -> pd.DataFrame:
-    rows = [{"task_id": r["task_id"], **{k: r["task"].get(k) for k in PARAMETER_COLUMNS},
+    rows = [{"task_id": r["task_id"], **{k: complete_task(r["task"]).get(k) for k in PARAMETER_COLUMNS},
              "status": r["status"], "seconds": r["seconds"], "worker": r["worker"]} for r in records]
     return _typed(pd.DataFrame(rows, columns=["task_id", *PARAMETER_COLUMNS, "status", "seconds", "worker"]))
 
