@@ -67,6 +67,13 @@ fixations = 1
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+fixations = 1
+stereo = "verged"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -85,8 +92,9 @@ def _lab_without_barrel(folder):
 
 @pytest.fixture(scope="module")
 def quick_sweep(tmp_path_factory):
-    """A small real sweep (about 90 s serial) for notebook 08: quick focus tasks at noise 0, 1 and 2, one-fixation
-    reconstructions of the lab (2 seeds, both modes; noise 0 and 2) and of the lab without its barrel."""
+    """A small real sweep (about 100 s serial) for notebooks 08 and 09: quick focus tasks at noise 0, 1 and 2,
+    one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one with verged stereo) and of
+    the lab without its barrel."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -384,14 +392,15 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 8 reconstructions
-    assert m["rows_read"] == len(raw) == 14 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 8}
+    # every row of the table was read, none failed: 6 focus tasks, 9 reconstructions (one verged,
+    # which the summaries of the paper's loop leave out: lab paper still has 2 seeds)
+    assert m["rows_read"] == len(raw) == 15 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 9}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
     rows = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False) & (raw["mode"] == "paper")
-               & (raw["noise_sigma"] == 1.0)]
+               & (raw["noise_sigma"] == 1.0) & (raw["stereo"] == "reset")]
     assert lab["paper"]["coverage_median"] == pytest.approx(rows["coverage"].median(), rel=1e-9)
     worst = rows.loc[rows["field_mean_abs_rel_error"].idxmax()]
     assert lab["paper"]["field_mean_abs_rel_error_worst"] == pytest.approx(worst["field_mean_abs_rel_error"], rel=1e-9)
@@ -439,6 +448,42 @@ def test_08_robustness_without_a_table_says_run_make_sweep(tmp_path, capsys):
 
 
 @pytest.mark.notebooks
+def test_09_future_work(quick_results, quick_sweep):
+    import pandas as pd
+
+    m = metrics_of(quick_results, "09_future_work")
+    runs = m["variants"]
+    assert set(runs) == {"paper", "verged", "image_criteria"} and m["fixations"] == 2
+    paper = runs["paper"]
+    # against truth, two fixations of the paper's loop (measured: coverage 12.7 %, error 4.7e-4, no gross)
+    assert paper["successful_fixations"] == 2 and paper["coverage"] > 0.05
+    assert paper["field_mean_abs_rel_error"] <= 1.5e-3 and paper["field_gross_error_fraction"] <= 1e-3
+    assert paper["fixations_to_reach_paper"] == 2 and len(paper["coverage_by_fixation"]) == 2
+    # verged stereo is as accurate where it maps (measured 4.2e-4 over 4.0 % of the field) and grabs no more
+    # frames for its stereo pair than the reset pair does (measured 13 per successful fixation, both)
+    verged = runs["verged"]
+    assert verged["coverage"] > 0.02 and verged["field_mean_abs_rel_error"] <= 1.5e-3
+    assert verged["field_gross_error_fraction"] <= 1e-3
+    assert (verged["frames_stereo_per_fixation"] * verged["fixations"] / max(verged["successful_fixations"], 1)
+            <= paper["frames_stereo_per_fixation"] * paper["fixations"] / paper["successful_fixations"])
+    assert runs["image_criteria"]["field_mean_abs_rel_error"] <= 1.5e-3
+    # the sweep's verged row beside the reset rows of the same scene, medians recomputed from the CSV
+    raw = pd.read_csv(quick_sweep)
+    lab = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False)
+              & (raw["mode"] == "paper") & (raw["noise_sigma"] == 1.0)]
+    sweep = m["sweep_verged"]
+    assert sweep["lab.verged"]["seeds"] == 1 and sweep["lab.reset"]["seeds"] == 2
+    assert sweep["lab.verged"]["coverage"] == pytest.approx(float(lab[lab["stereo"] == "verged"]["coverage"].iloc[0]))
+    assert sweep["lab.reset"]["coverage"] == pytest.approx(lab[lab["stereo"] == "reset"]["coverage"].median())
+    # the report's future-work section shows each item with the figures of this run
+    report = (quick_results / "README.md").read_text().split("## The paper's future work")[1].split("## Notebooks")[0]
+    for item in CONFIG.future_work:
+        assert item.statement.replace("|", "\\|") in report
+    assert f"coverage {paper['coverage']:.1%} → {verged['coverage']:.1%}" in report
+    assert "lab: coverage" in report
+
+
+@pytest.mark.notebooks
 def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
     """Every claim of a notebook that ran has a row with its measured value and a verdict
     that follows from metrics.json; claims that do not hold are reported, not hidden."""
@@ -458,7 +503,7 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
             assert (quick_results / claim.notebook / claim.figure).is_file()
     # every accuracy claim states its coverage; facts are in their own table, none of them a claim
     assert all(c.coverage_metric and c.coverage_min is not None for c in CONFIG.claims if c.kind == "accuracy")
-    facts_part = report.split("## Set-up facts")[1].split("## Notebooks")[0]
+    facts_part = report.split("## Set-up facts")[1].split("## Notebooks")[0].split("## The paper's future work")[0]
     for fact in CONFIG.facts:
         if (quick_results / fact.notebook / "metrics.json").is_file():
             assert fact.statement.replace("|", "\\|") in facts_part

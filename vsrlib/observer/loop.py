@@ -965,7 +965,10 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
         step.row.update(cells_new=report.n_new, cells_merged=report.n_merged, cells_replaced=report.n_replaced,
                         cells_rejected=report.n_rejected)
     state.searched |= searched_without_estimate(surface, keep, state.surface_map, half_width=settings.half_width)
-    state.last_pair = (step.k - 1, surface.left_cam2home, camera2home(surface.state, "right"), surface.state.zoom)
+    # the physical cameras' poses: the map is projected onto the images the head grabbed (for
+    # verged stereo ``surface.left_cam2home`` is the rectified camera's, rotated)
+    state.last_pair = (step.k - 1, camera2home(surface.state, "left"), camera2home(surface.state, "right"),
+                       surface.state.zoom)
     state.last_wide_view = (surface.left, surface.left_cam2home, surface.state.zoom,
                             None if surface.rectification is None else surface.rectification.valid_left)
     step.surface = surface

@@ -418,6 +418,67 @@ def _gallery_section(config: Config, table, failures, missing: str) -> list:
     return lines
 
 
+_FUTURE_FIGURES = (("coverage", "coverage", "pct"), ("field_mean_abs_rel_error", "mean error", "pct3"),
+                   ("field_gross_error_fraction", "gross", "pct3"), ("frames_per_fixation", "frames/fixation", "f1"))
+
+
+def _figure_text(value, how: str) -> str:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        return "—"
+    return {"pct": f"{value:.1%}", "pct3": f"{value:.3%}", "f1": f"{value:.1f}"}[how]
+
+
+def _future_run_cell(m: dict | None, variant: str) -> str:
+    """The variant beside the paper's run of the same scan: each figure as paper -> variant."""
+    runs = (m or {}).get("variants", {})
+    if not variant:
+        return "—"
+    if variant not in runs or "paper" not in runs:
+        return "not measured (run the notebook)"
+    p, v = runs["paper"], runs[variant]
+    parts = [f"{label} {_figure_text(p.get(key), how)} → {_figure_text(v.get(key), how)}"
+             for key, label, how in _FUTURE_FIGURES]
+    reach = v.get("fixations_to_reach_paper")
+    parts.append(f"the paper's coverage reached after {reach} fixation(s)" if reach
+                 else f"the paper's coverage not reached in {m.get('fixations')} fixations")
+    return "; ".join(parts)
+
+
+def _future_sweep_cell(m: dict | None, key: str) -> str:
+    """Per scene, the sweep's medians of the variant against the reference (coverage, mean error)."""
+    rows = (m or {}).get(key) if key else None
+    if not key:
+        return "—"
+    if not rows:
+        return "no rows of the variant in the sweep's table"
+    scenes = list(dict.fromkeys(k.split(".", 1)[0] for k in rows))
+    parts = []
+    for scene in scenes:
+        mine = {k.split(".", 1)[1]: v for k, v in rows.items() if k.split(".", 1)[0] == scene}
+        ref, var = (mine.get(v, {}) for v in ("reset", "verged"))
+        parts.append(f"{scene}: coverage {_figure_text(ref.get('coverage'), 'pct')} → "
+                     f"{_figure_text(var.get('coverage'), 'pct')}, error "
+                     f"{_figure_text(ref.get('field_mean_abs_rel_error'), 'pct3')} → "
+                     f"{_figure_text(var.get('field_mean_abs_rel_error'), 'pct3')} ({var.get('seeds', 0)} seeds)")
+    return "; ".join(parts)
+
+
+def _future_work_section(config: Config, metrics: dict) -> list:
+    """The paper's future work: what it says, what was built, what it measured (notebook and sweep)."""
+    if not config.future_work:
+        return []
+    lines = ["## The paper's future work", "",
+             "Each item the paper left for later, what this reproduction built, and what it measured: on the same "
+             "scan as the paper's loop (paper → extension, against ground truth), and on the sweep's seeds of every "
+             "gallery scene (median, the paper's pair → the extension).", "",
+             "| Section | The paper | Built | On the same scan | On the sweep |", "|---|---|---|---|---|"]
+    for item in config.future_work:
+        m = metrics.get(item.notebook)
+        lines.append(f"| {item.section} | {_cell(item.statement)} | {_cell(item.built)} | "
+                     f"{_cell(_future_run_cell(m, item.variant))} | {_cell(_future_sweep_cell(m, item.sweep))} |")
+    return lines + [""]
+
+
 def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Path) -> list:
     lines = [f"### {name}", ""]
     if spec.description:
@@ -468,6 +529,7 @@ def write_report(config: Config, results) -> Path:
     lines += _sweep_notes(config, counts, missing)
     lines += _gallery_section(config, table, failures, missing)
     lines += _facts_section(config, metrics, results)
+    lines += _future_work_section(config, metrics)
     lines += ["## Notebooks", ""]
     for name, spec in config.notebooks.items():
         lines += _notebook_section(name, spec, metrics[name], results / name)

@@ -44,6 +44,14 @@ a list of measured ``[[claims]]`` and a list of set-up ``[[facts]]``::
     comparison = "=="                           # optional check that it is still so
     threshold = true
 
+    [[future_work]]                             # what the paper left for later (optional)
+    section = "6.2"
+    statement = "the stereo module is being modified to accept nonzero vergence angles"
+    built = "verged stereo: stereo_options vergence_reset = false"   # or "not built: ..."
+    notebook = "09_future_work"
+    variant = "verged"                          # its run in the notebook's metrics "variants" ("" if none)
+    sweep = "sweep_verged"                      # optional: the notebook's metrics of the sweep's rows
+
 The thresholds of the claims live only here: notebooks record measured values, never
 booleans against a typed limit.
 
@@ -103,7 +111,8 @@ KERNEL = "python3"
 RUNNER_PARAMETERS = ("OUT_DIR",)
 
 __all__ = [
-    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "SweepSpec", "Config", "CLAIM_KINDS",
+    "ReproduceError", "NotebookFailed", "NotebookSpec", "Claim", "Fact", "FutureWork", "SweepSpec", "Config",
+    "CLAIM_KINDS",
     "SWEEP_SELECTOR_KEYS",
     "parse_value", "strip_run_metadata", "load_config", "run_order", "reproduce", "add_subparser",
 ]
@@ -232,12 +241,30 @@ class Fact:
 
 
 @dataclass
+class FutureWork:
+    """An item of the paper's future work: what it says, what was built, where it is measured.
+
+    ``variant`` names the run in the notebook's ``metrics["variants"]`` set beside the
+    paper's (``"paper"``), "" when nothing was built; ``sweep`` the notebook's metrics of
+    the sweep's rows of that variant (optional).
+    """
+
+    section: str
+    statement: str
+    built: str
+    notebook: str
+    variant: str = ""
+    sweep: str = ""
+
+
+@dataclass
 class Config:
     source: Path
     notebooks: dict          # name -> NotebookSpec, in file order
     claims: list
     facts: list = field(default_factory=list)
     sweep: SweepSpec | None = None
+    future_work: list = field(default_factory=list)
 
 
 def _fail(source, where, msg):
@@ -263,9 +290,10 @@ def load_config(path) -> Config:
     """
     path = Path(path)
     data = _read_toml(path)
-    unknown = set(data) - {"notebooks", "claims", "facts", "sweep"}
+    unknown = set(data) - {"notebooks", "claims", "facts", "sweep", "future_work"}
     if unknown:
-        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts, sweep)")
+        _fail(path, "top level", f"unknown key(s) {sorted(unknown)} (allowed: notebooks, claims, facts, sweep, "
+                                 f"future_work)")
     tables = data.get("notebooks")
     if not isinstance(tables, dict) or not tables:
         _fail(path, "top level", "needs at least one [notebooks.<name>] table")
@@ -280,7 +308,9 @@ def load_config(path) -> Config:
     facts = [_fact(path, f"facts[{k}]", c, notebooks) for k, c in enumerate(_array(path, data, "facts"))]
     _order(notebooks, list(notebooks), source=path)   # rejects cycles early
     sweep = _sweep_spec(path, data["sweep"]) if "sweep" in data else None
-    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts, sweep=sweep)
+    future = [_future_work(path, f"future_work[{k}]", c, notebooks)
+              for k, c in enumerate(_array(path, data, "future_work"))]
+    return Config(source=path, notebooks=notebooks, claims=claims, facts=facts, sweep=sweep, future_work=future)
 
 
 _NOTEBOOK_KEYS = {"path", "parameters", "quick_parameters", "inputs", "outputs", "description"}
@@ -443,6 +473,16 @@ def _fact(path: Path, where: str, c: dict, notebooks: dict) -> Fact:
     if ("comparison" in c) != ("threshold" in c):
         _fail(path, where, "comparison and threshold go together (one is missing)")
     return Fact(**c)
+
+
+def _future_work(path: Path, where: str, c: dict, notebooks: dict) -> FutureWork:
+    """One ``[[future_work]]`` table, checked."""
+    _check_keys(path, where, c, {"section", "statement", "built", "notebook"}, {"variant", "sweep"})
+    _check_notebook_and_comparison(path, where, c, notebooks)
+    for key in ("section", "statement", "built", "variant", "sweep"):
+        if not isinstance(c.get(key, ""), str):
+            _fail(path, where, f"{key} = {c[key]!r}: expected a string")
+    return FutureWork(**c)
 
 
 def _order(notebooks: dict, names: list, *, source) -> list:
