@@ -11,7 +11,7 @@ from vsrlib.study import cli_reconstruct as cli
 from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
-           "--step-deg", "--quick", "--no-progress")
+           "--k4", "--k5", "--k6", "--verged", "--step-deg", "--quick", "--no-progress")
 
 
 def test_help_documents_every_option(capsys):
@@ -39,6 +39,7 @@ def test_subcommand_plugs_into_a_parent_parser(capsys):
     (["--fixations", "two"], "must be an integer >= 1"),
     (["--mode", "frontal"], "invalid choice: 'frontal'"),
     (["--k1", "-1"], "must be a finite number >= 0"),
+    (["--k5", "-0.5"], "must be a finite number >= 0"),
     (["--step-deg", "45"], "0 < step <= 20"),
     (["--seed", "-3"], "must be an integer >= 0"),
 ])

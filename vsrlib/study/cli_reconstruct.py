@@ -207,6 +207,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help=f"weight of criterion 8 (Section 4.1.2), dimensionless: candidates are ranked by "
                         f"f + k4 (1 - U), U the unmapped share of the field in the view at 17.5 mm about the new "
                         f"direction; 0 ranks by f alone (default {DEFAULT_K4})")
+    p.add_argument("--k5", type=_weight, default=0.0,
+                   help="weight of criterion 2 (image structure, Section 4.1.2: the texture the last wide image "
+                        "shows about a candidate), dimensionless; 0, the default, is the paper's choice")
+    p.add_argument("--k6", type=_weight, default=0.0,
+                   help="weight of criterion 5 (object boundaries of the map, Section 4.1.2: the nearer side "
+                        "first), dimensionless; 0, the default, is the paper's choice")
+    p.add_argument("--verged", action="store_true",
+                   help="stereo on the verged pair the fixation registered (the paper's future work, Section "
+                        "6.2) instead of the pair at zero vergence")
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
@@ -258,9 +267,9 @@ def _check_arguments(args):
     if out.exists() and not out.is_dir():
         return _fail(f"--out {str(out)!r} is a file, not a folder")
     try:
-        weights = TargetWeights(k1=args.k1, k2=args.k2, k3=args.k3, k4=args.k4)
+        weights = TargetWeights(k1=args.k1, k2=args.k2, k3=args.k3, k4=args.k4, k5=args.k5, k6=args.k6)
     except (TypeError, ValueError) as e:
-        return _fail(f"--k1, --k2, --k3, --k4: {e}")
+        return _fail(f"--k1 .. --k6: {e}")
     calibration = None
     calibration_source = "calibrated by the command (Section 6.1)"
     cal_path = args.calibration if args.calibration is not None else (DEFAULT_CALIBRATION if
@@ -313,7 +322,8 @@ def run(args) -> int:
     world = VirtualHead(scene, seed=args.seed)
     selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
-                      selection=selection, progress=not args.no_progress)
+                      selection=selection, stereo_options={"vergence_reset": not args.verged},
+                      progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
