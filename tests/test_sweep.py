@@ -150,7 +150,7 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_tasks(tmp_path,
     store = SweepStore(config.out_dir)
     proc = subprocess.Popen([sys.executable, "-m", "vsrlib", "sweep", str(path), "--serial", "--no-progress"],
                             cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600         # generous: a loaded machine runs the quick tasks slowly
     while time.monotonic() < deadline and len(store.load()) < 2:
         time.sleep(0.2)
     proc.send_signal(signal.SIGKILL)
