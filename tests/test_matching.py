@@ -503,6 +503,21 @@ def test_opencv_backend_accepts_only_its_windows(slanted_plane):
     assert np.median(error) < 0.25 and np.mean(error > 1.0) < 0.02
 
 
+def test_opencv_backend_matches_a_narrow_rectangle_at_the_right_edge(slanted_plane):
+    """A seeded rectangle two columns wide at the image's right edge (seen in a verged pair) once
+    gave StereoSGBM a crop too narrow for its disparities (cv2.error); it is matched now."""
+    left, right, truth = slanted_plane
+    prior = np.full(truth.shape, np.nan)
+    prior[100:140, -2:] = np.rint(truth[100:140, -2:])
+    result = match_seeded(left, right, prior, backend="opencv")      # raised cv2.error before
+    valid = result.valid
+    assert valid[100:140, -2].mean() > 0.9 and not valid[:100].any() and not valid[140:].any()
+    d = result.disparity[valid]
+    assert np.all((d >= result.searched_min[valid]) & (d <= result.searched_max[valid]))
+    # the second-last column is matched and accurate (measured: all 40 rows, within 0.35 px)
+    assert np.median(np.abs(result.disparity - truth)[100:140, -2][valid[100:140, -2]]) < 0.5
+
+
 def test_opencv_evidence_test_rejects_a_wrong_prior_and_keeps_a_right_one(slanted_plane):
     # Seeded 20 px off, no window holds the truth.  StereoSGBM alone strings
     # chance agreements into confident disparities; the evidence test on its

@@ -298,7 +298,7 @@ def match_opencv(left, right, rounded, allowed, *, half_width, block_size, margi
     n_disp = 16 * int(np.ceil((2 * half_width + 1) / 16))
     rectangles = _searchable_rectangles(rounded, allowed, half_width)
     reach = max((abs(p) for *_, p in rectangles), default=0) + half_width
-    pad = n_disp + margin + reach + 1
+    pad = n_disp + margin + reach + 1 + block_size
     left_p = cv2.copyMakeBorder(left, 0, 0, pad, pad, cv2.BORDER_REPLICATE)
     right_p = cv2.copyMakeBorder(right, 0, 0, pad, pad, cv2.BORDER_REPLICATE)
     matcher = _stereo_sgbm(n_disp, block_size, uniqueness, lr_tolerance)
@@ -308,6 +308,9 @@ def match_opencv(left, right, rounded, allowed, *, half_width, block_size, margi
         d0 = p - half_width
         top, bottom = max(r0 - margin, 0), min(r1 + margin, height)
         x0, x1 = c0 - margin - n_disp, min(c1 + margin, width)
+        # StereoSGBM needs more than n_disp + block_size // 2 columns: a narrow rectangle at the
+        # image's right edge (a verged pair's) takes more columns on its left
+        x0 = min(x0, x1 - n_disp - block_size // 2 - 1)
         fixed_point = matcher.compute(left_p[top:bottom, x0 + pad:x1 + pad],
                                       right_p[top:bottom, x0 - d0 + pad:x1 - d0 + pad])
         fixed_point = fixed_point[r0 - top:r1 - top, c0 - x0:c1 - x0]
