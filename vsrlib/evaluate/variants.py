@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from vsrlib.evaluate.reconstruction import reconstruction_metrics
-from vsrlib.evaluate.sweep_summary import select_rows, tidy_table
+from vsrlib.evaluate.sweep_summary import _median, _numbers, select_rows, tidy_table
 
 __all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "variant_summary"]
 
@@ -92,15 +92,12 @@ def _variant_rows(table: pd.DataFrame, parameter: str, variant, mode: str, noise
 
 
 def _group_figures(rows: pd.DataFrame) -> dict:
-    frames = pd.to_numeric(rows["frames"], errors="coerce")
-    n_fix = pd.to_numeric(rows["fixations_run"] if "fixations_run" in rows else rows["fixations"], errors="coerce")
+    """The seeds' count and medians of one scene and value (NaN where no row holds the figure)."""
+    fixations = _numbers(rows, "fixations_run" if "fixations_run" in rows else "fixations")
     return {"seeds": int(len(rows)),
-            "coverage": float(np.nanmedian(pd.to_numeric(rows["coverage"], errors="coerce"))) if len(rows) else math.nan,
-            "field_mean_abs_rel_error": float(np.nanmedian(pd.to_numeric(rows["field_mean_abs_rel_error"],
-                                                                         errors="coerce"))) if len(rows) else math.nan,
-            "field_gross_error_fraction": float(np.nanmedian(pd.to_numeric(rows["field_gross_error_fraction"],
-                                                                           errors="coerce"))) if len(rows) else math.nan,
-            "frames_per_fixation": float(np.nanmedian(frames / n_fix)) if len(rows) else math.nan}
+            **{name: _median(_numbers(rows, name))
+               for name in ("coverage", "field_mean_abs_rel_error", "field_gross_error_fraction")},
+            "frames_per_fixation": _median(_numbers(rows, "frames") / fixations)}
 
 
 def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference="reset", variant="verged",

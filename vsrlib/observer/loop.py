@@ -1096,7 +1096,8 @@ def _parameters(settings: RunSettings) -> dict:
             "start": start if isinstance(start, str) else np.asarray(start).tolist(),
             "max_map_retries": s.max_map_retries, "max_fixation_retries": s.max_fixation_retries,
             "exclude_radius_rad": s.exclude_radius, "clearance_rad": s.clearance,
-            "complete_fraction": s.complete_fraction, "k4": w.k4, "k5": w.k5, "k6": w.k6, "min_new_cells": s.min_new_cells,
+            "complete_fraction": s.complete_fraction, "k4": w.k4, "k5": w.k5, "k6": w.k6,
+            "min_new_cells": s.min_new_cells,
             "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
             "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
             "unmapped_per": s.unmapped_per}

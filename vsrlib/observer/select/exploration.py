@@ -43,7 +43,7 @@ from vsrlib.common.validate import check_number
 from vsrlib.observer.map.field import check_field, directions_from_angles
 from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.observer.select.targets import (DEFAULT_K2_PER_RAD, DEFAULT_K4, WIDE_VIEW_HALF_WIDTH_RAD, TargetChoice,
-                                            symmetric_fixation, unmapped_view_fraction)
+                                            _exclusions, symmetric_fixation, unmapped_view_fraction)
 
 __all__ = ["EXPLORATION_METHOD", "exploration_directions", "working_distances", "nominal_range",
            "select_exploration_target"]
@@ -121,12 +121,10 @@ def nominal_range(surface_map: SurfaceMap, calibration_distances_m) -> float:
 def _candidate_mask(azimuth, elevation, *, exclude_home, exclude_radius) -> tuple[np.ndarray, dict]:
     """Directions within the travel limits and away from the excluded ones, and the counts dropped."""
     limits = (np.abs(azimuth) > _head.PAN_LIMIT_RAD) | (np.abs(elevation) > _head.TILT_LIMIT_RAD)
+    exclude_dirs, radii = _exclusions(exclude_home, exclude_radius)     # checked as select_target checks them
     excluded = np.zeros(azimuth.shape, bool)
-    if exclude_home is not None and len(exclude_home):
-        points = np.asarray(exclude_home, float).reshape(-1, 3)
-        dirs = points / np.linalg.norm(points, axis=1, keepdims=True)
-        radii = np.broadcast_to(np.asarray(exclude_radius, float), (len(dirs),))
-        excluded = np.any(directions_from_angles(azimuth, elevation) @ dirs.T >= np.cos(radii), axis=1)
+    if exclude_dirs is not None and len(exclude_dirs):
+        excluded = np.any(directions_from_angles(azimuth, elevation) @ exclude_dirs.T >= np.cos(radii), axis=1)
     skipped = {"limits": int(np.count_nonzero(limits)), "excluded": int(np.count_nonzero(excluded & ~limits))}
     return ~limits & ~excluded, skipped
 
