@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 from vsrlib.study.sweep import pending_tasks, run_sweep
-from vsrlib.study.sweep_config import SweepConfigError, load_sweep_config
+from vsrlib.study.sweep_config import STAGE_PARAMETERS, SweepConfigError, load_sweep_config
 from vsrlib.study.sweep_store import SweepStore
 
 REPO = Path(__file__).resolve().parents[1]
@@ -75,6 +75,8 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "reconstruct"\nmode = "stereo"\n', r"mode must be one of \['paper', 'full_grid'\]"),
     ('[[grid]]\nstage = "reconstruct"\nstereo = "crossed"\n', r"stereo must be one of \['reset', 'verged'\]"),
     ('[[grid]]\nstage = "focus"\nstereo = "verged"\n', r"stage 'focus' takes .* not \['stereo'\]"),
+    ('[[grid]]\nstage = "reconstruct"\ntargets = "texture"\n', r"targets must be one of \['geometry', 'image'\]"),
+    ('[[grid]]\nstage = "reconstruct"\nestimation = 1\n', r"estimation must be one of \['two_step', 'joint'\]"),
     ('[[grid]\nstage = "focus"\n', r"not valid TOML"),
     ('', r"needs at least one \[\[grid\]\] block"),
 ])
@@ -103,6 +105,12 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     assert task_id(old_task, plain.payloads[plain.task_ids[0]]) == plain.task_ids[0]
     assert complete_task(old_task)["stereo"] == "reset"
     assert complete_task({"stage": "focus", "seed": 0})["stereo"] is None
+    # so do the later variants, and each one off its default is a new task
+    for name, value in (("targets", "image"), ("estimation", "joint")):
+        paper = STAGE_PARAMETERS["reconstruct"][name]
+        two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))
+        assert two.task_ids[1] == plain.task_ids[0] and two.task_ids[0] not in plain.task_ids
+        assert complete_task(old_task)[name] == paper
 
 
 # --------------------------------------------------------------------- the engine

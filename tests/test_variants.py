@@ -40,6 +40,9 @@ def _table():
                          "noise_sigma": 1.0, "quick": False, "stereo": "verged", "coverage": base - 0.1,
                          "field_mean_abs_rel_error": error, "field_gross_error_fraction": 0.01, "frames": 540,
                          "fixations_run": 6, "successful_fixations": 6})
+        # the image-structure targets on the paper's pair: in neither side of the stereo comparison
+        rows.append({**rows[-1], "seed": 0, "stereo": "reset", "targets": "image", "coverage": 0.9,
+                     "field_mean_abs_rel_error": 5e-4, "frames": 300})
     rows.append({**rows[0], "stage": "focus", "scene": None, "mode": None, "stereo": None})
     return pd.DataFrame(rows)
 
@@ -55,11 +58,21 @@ def test_variant_summary_medians_and_paired_seeds():
     assert a_var.error_no_worse == 1 and a_var.paired_seeds == 2 and pd.isna(a_ref.error_no_worse)
 
 
+def test_variant_summary_of_one_variant_keeps_the_others_at_the_papers_values():
+    summary = variant_summary(_table(), parameter="targets", reference="geometry", variant="image")
+    assert list(summary["value"]) == ["geometry", "image"] * 2
+    geometry, image = summary.iloc[0], summary.iloc[1]
+    # the verged rows are no geometry reference: only the 3 reset seeds
+    assert geometry.seeds == 3 and geometry.coverage == pytest.approx(0.21)
+    assert image.seeds == 1 and image.coverage == pytest.approx(0.9) and image.frames_per_fixation == 50
+    assert image.error_no_worse == 1 and image.paired_seeds == 1
+
+
 def test_variant_summary_without_the_variant_is_empty_and_a_bad_parameter_is_named():
     table = _table()
     assert variant_summary(table[table["stereo"] != "verged"]).empty
-    with pytest.raises(ValueError, match="parameter 'targets' is not a column"):
-        variant_summary(table, parameter="targets")
+    with pytest.raises(ValueError, match="parameter must be a variant of the loop.*got 'seed'"):
+        variant_summary(table, parameter="seed")
 
 
 def test_plot_variant_summary_draws_a_bar_per_scene_and_value():

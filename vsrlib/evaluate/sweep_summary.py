@@ -49,7 +49,10 @@ SWEEP_HINT = "run `make sweep` (python -m vsrlib sweep sweeps/gallery.toml) to m
 
 MODES = ("paper", "full_grid")
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
-"""The parameter columns every sweep table has (``stereo`` came later: :func:`tidy_table` fills it)."""
+"""The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
+VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step"}
+"""The reconstruct stage's variant parameters, added to the sweep after its first rows, and
+their paper values: a table without one of them ran the paper's version."""
 _TIDY = "vsrlib.sweep_summary.tidy"
 _NOISE_FIGURES = (("focus", "median_abs_rel_depth_error_105mm_held_out"), ("focus", "found_fraction_105mm_held_out"),
                   ("reconstruct", "field_mean_abs_rel_error"), ("reconstruct", "coverage"))
@@ -107,9 +110,10 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
             frame[column] = _bool_like(frame[column])
     frame["scene_name"] = [Path(str(s)).stem if isinstance(s, str) and s else "" for s in frame["scene"]]
     frame["quick"] = frame["quick"].map(lambda v: bool(v) if not pd.isna(v) else False)
-    # ``stereo`` came later: the reconstruct rows of a table without it used the paper's pair
-    stereo = frame["stereo"] if "stereo" in frame.columns else pd.Series(math.nan, index=frame.index, dtype=object)
-    frame["stereo"] = stereo.where(stereo.notna() | (frame["stage"] != "reconstruct"), "reset")
+    # the variants came later: the reconstruct rows without one ran the paper's version
+    for name, paper in VARIANT_DEFAULTS.items():
+        values = frame[name] if name in frame.columns else pd.Series(math.nan, index=frame.index, dtype=object)
+        frame[name] = values.where(values.notna() | (frame["stage"] != "reconstruct"), paper)
     if "successful_fixations" in frame.columns:
         asked = _numbers(frame, "fixations")
         frame["fixations_requested"] = np.where(frame["quick"].to_numpy(bool), np.minimum(asked, 2), asked)
@@ -158,7 +162,8 @@ def _scene_name(scene) -> str:
 
 
 def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise_sigma=None, fixations=None,
-                quick: bool | None = False, stereo: str | None = "reset") -> pd.DataFrame:
+                quick: bool | None = False, stereo: str | None = "reset", targets: str | None = "geometry",
+                estimation: str | None = "two_step") -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -178,6 +183,10 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
     stereo : {'reset', 'verged'} or None
         The reconstruct stage's stereo pair (default the paper's, so that the summaries
         and claims are of the paper's loop); None keeps both. Other stages ignore it.
+    targets : {'geometry', 'image'} or None
+        Its target criteria (default the paper's geometry only); None keeps both.
+    estimation : {'two_step', 'joint'} or None
+        Its fixation and estimation (default the paper's two steps); None keeps both.
     """
     rows = table[table["stage"] == stage]
     if quick is not None:
@@ -190,8 +199,10 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         rows = rows[np.isclose(rows["noise_sigma"].astype(float), float(noise_sigma))]
     if fixations is not None:
         rows = rows[rows["fixations"] == fixations]
-    if stereo is not None and stage == "reconstruct" and "stereo" in rows.columns:
-        rows = rows[rows["stereo"] == stereo]
+    if stage == "reconstruct":
+        for name, value in (("stereo", stereo), ("targets", targets), ("estimation", estimation)):
+            if value is not None and name in rows.columns:
+                rows = rows[rows[name] == value]
     return rows
 
 

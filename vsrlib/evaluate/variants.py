@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from vsrlib.evaluate.reconstruction import reconstruction_metrics
-from vsrlib.evaluate.sweep_summary import _median, _numbers, select_rows, tidy_table
+from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS, _median, _numbers, select_rows, tidy_table
 
 __all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "variant_summary"]
 
@@ -87,7 +87,8 @@ def fixations_to_reach(coverage_by_fixation, target: float) -> int | None:
 
 
 def _variant_rows(table: pd.DataFrame, parameter: str, variant, mode: str, noise_sigma: float) -> pd.DataFrame:
-    rows = select_rows(table, stage="reconstruct", mode=mode, noise_sigma=noise_sigma, stereo=None)
+    # the other variant parameters at their paper values, this one at ``variant``
+    rows = select_rows(table, stage="reconstruct", mode=mode, noise_sigma=noise_sigma, **{parameter: None})
     return rows[rows[parameter] == variant]
 
 
@@ -108,8 +109,9 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
     ----------
     table : pandas.DataFrame
         A sweep's table (tidied or not).
-    parameter : str
-        The task parameter that names the variant (a column of the table, e.g. ``stereo``).
+    parameter : {'stereo', 'targets', 'estimation'}
+        The task parameter that names the variant; the other two are at their paper
+        values (:data:`vsrlib.evaluate.sweep_summary.VARIANT_DEFAULTS`).
     reference, variant :
         Its two values compared.
     mode : str
@@ -131,10 +133,10 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
     ValueError
         ``parameter`` is not a column of the table.
     """
+    if parameter not in VARIANT_DEFAULTS:
+        raise ValueError(f"parameter must be a variant of the loop, one of {list(VARIANT_DEFAULTS)}, "
+                         f"got {parameter!r}")
     tidy = tidy_table(table)
-    if parameter not in tidy.columns:
-        raise ValueError(f"parameter {parameter!r} is not a column of the sweep's table "
-                         f"(parameters: stage, scene, mode, fixations, seed, noise_sigma, quick, stereo)")
     records = []
     ref_all = _variant_rows(tidy, parameter, reference, mode, noise_sigma)
     var_all = _variant_rows(tidy, parameter, variant, mode, noise_sigma)

@@ -18,6 +18,8 @@ product of its lists::
     mode = ["paper", "full_grid"]
     fixations = 6
     stereo = ["reset", "verged"]           # the stereo pair: the paper's reset vergence or verged
+    targets = ["geometry", "image"]        # target criteria: f(P) and criterion 8, or also 2 and 5
+    estimation = ["two_step", "joint"]     # fixation, then stereo (the paper's), or one criterion (4.2.2)
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -41,28 +43,40 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block", "task_id", "complete_task"]
+           "TARGET_CRITERIA", "ESTIMATIONS", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
-PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo")
+PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
+                     "estimation")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
 """Values of ``stereo``: the paper's pair at zero vergence (reset after fixation, Section
 6.2) or the verged pair the fixation registered (the paper's future work)."""
 
+TARGET_CRITERIA = {"geometry": (0.0, 0.0), "image": (0.5, 0.5)}
+"""Values of ``targets`` and the weights (k5, k6) they give the image-structure criteria 2
+and 5 of Section 4.1.2 (:class:`vsrlib.observer.select.targets.TargetWeights`): none (the
+paper's geometry-only targets) or 0.5 each, the weight notebook 09 uses (half of the
+unit k4 the unknown view has, so geometry and the unknown field still lead)."""
+
+ESTIMATIONS = ("two_step", "joint")
+"""Values of ``estimation``: fixation, then surface estimation (the paper's two steps,
+Section 5) or both chosen by one criterion (Section 4.2.2, the paper's future work)."""
+
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
-    "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset"},
+    "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
+                    "targets": "geometry", "estimation": "two_step"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6},
 }
 """Each stage's parameters and their defaults."""
 
-LATER_PARAMETERS = ("stereo",)
+LATER_PARAMETERS = ("stereo", "targets", "estimation")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -158,6 +172,10 @@ def _check_value(name: str, value, where: str):
             _fail(where, f"mode must be one of {list(MODES)}, got {value!r}")
     if name == "stereo" and value not in STEREO_PAIRS:
         _fail(where, f"stereo must be one of {list(STEREO_PAIRS)}, got {value!r}")
+    if name == "targets" and value not in TARGET_CRITERIA:
+        _fail(where, f"targets must be one of {list(TARGET_CRITERIA)}, got {value!r}")
+    if name == "estimation" and value not in ESTIMATIONS:
+        _fail(where, f"estimation must be one of {list(ESTIMATIONS)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

@@ -14,7 +14,9 @@ so a row's names are the notebook's ``metrics.json`` names:
   also carries the first fixation's figures (``first_fixation.*``, notebook 03's names)
   and the first local surface's (``first_patch.*``, notebook 04's patch names). Its
   ``stereo`` parameter picks the stereo pair: ``reset`` (the paper's, vergence reset to
-  zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``).
+  zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``); its
+  ``targets`` parameter the target criteria: ``geometry`` (the paper's) or ``image`` (also
+  the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`).
 * ``ablation`` (notebook 07): every single cue beside the integrated map.
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
@@ -137,12 +139,15 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     from vsrlib.evaluate.reconstruction import reconstruction_metrics
     from vsrlib.evaluate.stereo import stereo_metrics
     from vsrlib.observer.loop import reconstruct
+    from vsrlib.observer.select.targets import TargetWeights
+    from vsrlib.study.sweep_config import TARGET_CRITERIA
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
     stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset"}
+    k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
-                      stereo_options=stereo_options, progress=False)
+                      weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, progress=False)
     metrics = reconstruction_metrics(world, run)
     if run.records and run.records[0] is not None:
         metrics["first_fixation"] = fixation_metrics(world, run.records[0])
