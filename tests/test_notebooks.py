@@ -74,6 +74,20 @@ stereo = "verged"
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+fixations = 1
+targets = "image"
+
+[[grid]]
+stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+fixations = 1
+estimation = "joint"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -93,8 +107,8 @@ def _lab_without_barrel(folder):
 @pytest.fixture(scope="module")
 def quick_sweep(tmp_path_factory):
     """A small real sweep (about 100 s serial) for notebooks 08 and 09: quick focus tasks at noise 0, 1 and 2,
-    one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one with verged stereo) and of
-    the lab without its barrel."""
+    one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
+    image-structure targets and the joint criterion) and of the lab without its barrel."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -392,15 +406,17 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 9 reconstructions (one verged,
-    # which the summaries of the paper's loop leave out: lab paper still has 2 seeds)
-    assert m["rows_read"] == len(raw) == 15 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 9}
+    # every row of the table was read, none failed: 6 focus tasks, 11 reconstructions (one verged, one with
+    # image-structure targets, one joint, which the summaries of the paper's loop leave out: lab paper still
+    # has 2 seeds)
+    assert m["rows_read"] == len(raw) == 17 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 11}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
     rows = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False) & (raw["mode"] == "paper")
-               & (raw["noise_sigma"] == 1.0) & (raw["stereo"] == "reset")]
+               & (raw["noise_sigma"] == 1.0) & (raw["stereo"] == "reset") & (raw["targets"] == "geometry")
+               & (raw["estimation"] == "two_step")]
     assert lab["paper"]["coverage_median"] == pytest.approx(rows["coverage"].median(), rel=1e-9)
     worst = rows.loc[rows["field_mean_abs_rel_error"].idxmax()]
     assert lab["paper"]["field_mean_abs_rel_error_worst"] == pytest.approx(worst["field_mean_abs_rel_error"], rel=1e-9)
@@ -453,7 +469,7 @@ def test_09_future_work(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "09_future_work")
     runs = m["variants"]
-    assert set(runs) == {"paper", "verged", "image_criteria"} and m["fixations"] == 2
+    assert set(runs) == {"paper", "verged", "image_criteria", "joint"} and m["fixations"] == 2
     paper = runs["paper"]
     # against truth, two fixations of the paper's loop (measured: coverage 12.7 %, error 4.7e-4, no gross)
     assert paper["successful_fixations"] == 2 and paper["coverage"] > 0.05
@@ -467,6 +483,10 @@ def test_09_future_work(quick_results, quick_sweep):
     assert (verged["frames_stereo_per_fixation"] * verged["fixations"] / max(verged["successful_fixations"], 1)
             <= paper["frames_stereo_per_fixation"] * paper["fixations"] / paper["successful_fixations"])
     assert runs["image_criteria"]["field_mean_abs_rel_error"] <= 1.5e-3
+    # the joint criterion on the same pairs: as accurate, and no frame added (measured: the same 2 x 102 frames)
+    joint = runs["joint"]
+    assert joint["successful_fixations"] == 2 and joint["field_mean_abs_rel_error"] <= 1.5e-3
+    assert joint["field_gross_error_fraction"] <= 1e-3 and joint["frames"] == paper["frames"]
     # the sweep's verged row beside the reset rows of the same scene, medians recomputed from the CSV
     raw = pd.read_csv(quick_sweep)
     lab = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False)
@@ -474,7 +494,14 @@ def test_09_future_work(quick_results, quick_sweep):
     sweep = m["sweep_verged"]
     assert sweep["lab.verged"]["seeds"] == 1 and sweep["lab.reset"]["seeds"] == 2
     assert sweep["lab.verged"]["coverage"] == pytest.approx(float(lab[lab["stereo"] == "verged"]["coverage"].iloc[0]))
-    assert sweep["lab.reset"]["coverage"] == pytest.approx(lab[lab["stereo"] == "reset"]["coverage"].median())
+    # the other extensions' rows are in neither side of that comparison, and each has its own
+    paper_rows = lab[(lab["stereo"] == "reset") & (lab["targets"] == "geometry") & (lab["estimation"] == "two_step")]
+    assert len(paper_rows) == 2 and len(lab[lab["stereo"] == "reset"]) == 4
+    assert sweep["lab.reset"]["coverage"] == pytest.approx(paper_rows["coverage"].median())
+    for key, column, value in (("sweep_image_targets", "targets", "image"), ("sweep_joint", "estimation", "joint")):
+        mine = m[key]
+        assert mine[f"lab.{value}"]["seeds"] == 1 and mine[f"lab.{value}"]["paired_seeds"] == 1
+        assert mine[f"lab.{value}"]["coverage"] == pytest.approx(float(lab[lab[column] == value]["coverage"].iloc[0]))
     # the report's future-work section shows each item with the figures of this run
     report = (quick_results / "README.md").read_text().split("## The paper's future work")[1].split("## Notebooks")[0]
     for item in CONFIG.future_work:

@@ -3,14 +3,15 @@ report's future-work section (vsrlib.study.report), on tables whose answers are 
 
 from __future__ import annotations
 
+import json
 import math
 
 import matplotlib
 import pandas as pd
 import pytest
 
-from vsrlib.evaluate.variants import fixations_to_reach, variant_summary
-from vsrlib.figures.variants import plot_variant_summary
+from vsrlib.evaluate.variants import coverage_curves, fixations_to_reach, variant_summary
+from vsrlib.figures.variants import plot_coverage_curves, plot_variant_summary
 from vsrlib.study import report as rep
 from vsrlib.study import reproduce as rp
 
@@ -34,15 +35,17 @@ def _table():
             rows.append({"stage": "reconstruct", "scene": scene, "mode": "paper", "fixations": 6, "seed": seed,
                          "noise_sigma": 1.0, "quick": False, "stereo": "reset", "coverage": base + 0.01 * seed,
                          "field_mean_abs_rel_error": 1e-3, "field_gross_error_fraction": 0.0, "frames": 600,
-                         "fixations_run": 6, "successful_fixations": 6})
+                         "fixations_run": 6, "successful_fixations": 6,
+                         "coverage_by_fixation": json.dumps([base / 2, base + 0.01 * seed])})
         for seed, error in ((0, 8e-4), (1, 2e-3)):
             rows.append({"stage": "reconstruct", "scene": scene, "mode": "paper", "fixations": 6, "seed": seed,
                          "noise_sigma": 1.0, "quick": False, "stereo": "verged", "coverage": base - 0.1,
                          "field_mean_abs_rel_error": error, "field_gross_error_fraction": 0.01, "frames": 540,
-                         "fixations_run": 6, "successful_fixations": 6})
+                         "fixations_run": 6, "successful_fixations": 6,
+                         "coverage_by_fixation": json.dumps([base - 0.15, base - 0.1])})
         # the image-structure targets on the paper's pair: in neither side of the stereo comparison
         rows.append({**rows[-1], "seed": 0, "stereo": "reset", "targets": "image", "coverage": 0.9,
-                     "field_mean_abs_rel_error": 5e-4, "frames": 300})
+                     "field_mean_abs_rel_error": 5e-4, "frames": 300, "coverage_by_fixation": "[0.5, 0.9]"})
     rows.append({**rows[0], "stage": "focus", "scene": None, "mode": None, "stereo": None})
     return pd.DataFrame(rows)
 
@@ -56,6 +59,7 @@ def test_variant_summary_medians_and_paired_seeds():
     assert a_var.field_mean_abs_rel_error == pytest.approx(1.4e-3)
     # seed 0: verged 8e-4 <= 1e-3; seed 1: 2e-3 > 1e-3
     assert a_var.error_no_worse == 1 and a_var.paired_seeds == 2 and pd.isna(a_ref.error_no_worse)
+    assert a_var.reached_reference == 0 and pd.isna(a_var.fixations_to_reference)   # verged never reached 0.2
 
 
 def test_variant_summary_of_one_variant_keeps_the_others_at_the_papers_values():
@@ -66,6 +70,18 @@ def test_variant_summary_of_one_variant_keeps_the_others_at_the_papers_values():
     assert geometry.seeds == 3 and geometry.coverage == pytest.approx(0.21)
     assert image.seeds == 1 and image.coverage == pytest.approx(0.9) and image.frames_per_fixation == 50
     assert image.error_no_worse == 1 and image.paired_seeds == 1
+    # seed 0's geometry run covered 0.2 (scene a) after its fixations; the image run had 0.5 after its first
+    assert image.reached_reference == 1 and image.fixations_to_reference == 1
+
+
+def test_coverage_curves_are_the_medians_after_each_fixation():
+    curves = coverage_curves(_table())
+    a = curves[curves["scene"] == "a"].set_index(["value", "fixation"])
+    assert a.loc[("reset", 1), "coverage"] == pytest.approx(0.1) and a.loc[("reset", 1), "seeds"] == 3
+    assert a.loc[("reset", 2), "coverage"] == pytest.approx(0.21)
+    assert a.loc[("verged", 2), "coverage"] == pytest.approx(0.1) and a.loc[("verged", 2), "seeds"] == 2
+    with pytest.raises(ValueError, match="parameter must be a variant"):
+        coverage_curves(_table(), parameter="mode")
 
 
 def test_variant_summary_without_the_variant_is_empty_and_a_bad_parameter_is_named():
@@ -73,6 +89,15 @@ def test_variant_summary_without_the_variant_is_empty_and_a_bad_parameter_is_nam
     assert variant_summary(table[table["stereo"] != "verged"]).empty
     with pytest.raises(ValueError, match="parameter must be a variant of the loop.*got 'seed'"):
         variant_summary(table, parameter="seed")
+
+
+def test_plot_coverage_curves_draws_a_panel_per_scene_and_a_line_per_value():
+    fig = plot_coverage_curves(coverage_curves(_table()))
+    visible = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(visible) == 2 and len(visible[0].lines) == 2
+    assert [t.get_text() for t in visible[0].get_legend().get_texts()] == ["reset (3 seeds)", "verged (2 seeds)"]
+    with pytest.raises(ValueError, match="lacks the column"):
+        plot_coverage_curves(pd.DataFrame({"scene": ["a"]}))
 
 
 def test_plot_variant_summary_draws_a_bar_per_scene_and_value():
@@ -111,8 +136,13 @@ def test_future_work_section_shows_paper_then_variant(tmp_path):
                                                                           "fixations_to_reach_paper": None}},
                      "sweep_verged": {"lab.reset": {"coverage": 0.3, "seeds": 20},
                                       "lab.verged": {"coverage": 0.1, "seeds": 20,
-                                                     "field_mean_abs_rel_error": math.nan}}}}
+                                                     "field_mean_abs_rel_error": math.nan},
+                                      "corridor.reset": {"coverage": 0.4, "seeds": 20},
+                                      "corridor.verged": {"coverage": 0.5, "seeds": 19, "reached_reference": 12,
+                                                          "paired_seeds": 19, "fixations_to_reference": 4.5}}}}
     text = "\n".join(rep._future_work_section(config, metrics))
     assert "coverage 25.0% → 20.0%" in text and "not reached in 6 fixations" in text
     assert "lab: coverage 30.0% → 10.0%, error — → — (20 seeds)" in text
+    assert ("corridor: coverage 40.0% → 50.0%, error — → — (19 seeds; the paper's coverage reached on 12 of 19, "
+            "median fixation 4.5)") in text
     assert "not measured (run the notebook)" in "\n".join(rep._future_work_section(config, {"n": None}))

@@ -10,8 +10,10 @@ an option helps is measured here against ground truth, never by the observer's f
 * :func:`fixations_to_reach`: how many fixations a run needed to reach a coverage (e.g.
   the paper's six-fixation coverage);
 * :func:`variant_summary`: the same figures over the seeds of a sweep's table, per scene
-  and variant (e.g. ``stereo`` = reset | verged), with the seeds on which the variant's
-  error was no worse than the reference's.
+  and variant (``stereo`` = reset | verged, ``targets`` = geometry | image, ``estimation``
+  = two_step | joint), with the seeds on which the variant's error was no worse than the
+  reference's and the fixations it needed to reach the reference's final coverage;
+* :func:`coverage_curves`: the median coverage after each fixation, per scene and value.
 
 References
 ----------
@@ -21,6 +23,7 @@ References
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -29,7 +32,7 @@ import pandas as pd
 from vsrlib.evaluate.reconstruction import reconstruction_metrics
 from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS, _median, _numbers, select_rows, tidy_table
 
-__all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "variant_summary"]
+__all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "variant_summary", "coverage_curves"]
 
 RUN_FIGURES = ("fixations", "successful_fixations", "frames", "frames_per_fixation", "frames_stereo_per_fixation",
                "coverage", "mapped_fraction", "field_mean_abs_rel_error", "field_gross_error_fraction")
@@ -101,6 +104,27 @@ def _group_figures(rows: pd.DataFrame) -> dict:
             "frames_per_fixation": _median(_numbers(rows, "frames") / fixations)}
 
 
+def _coverage_lists(rows: pd.DataFrame) -> pd.Series:
+    """Each row's coverage after each fixation (the table holds it as JSON text), by seed."""
+    def parse(value):
+        if isinstance(value, str):
+            return [float(c) for c in json.loads(value)]
+        return [] if value is None or (isinstance(value, float) and math.isnan(value)) else list(value)
+    column = rows["coverage_by_fixation"] if "coverage_by_fixation" in rows else pd.Series([[]] * len(rows))
+    return pd.Series([parse(v) for v in column], index=rows["seed"].to_numpy())
+
+
+def _reaching(ref: pd.DataFrame, var: pd.DataFrame) -> dict:
+    """On the seeds both hold: how many of the variant's runs reached the reference's final coverage, and
+    the median fixation at which they did."""
+    target = ref.set_index("seed")["coverage"].astype(float)
+    curves = _coverage_lists(var)
+    needed = [fixations_to_reach(curves[seed], min(max(target[seed], 0.0), 1.0))
+              for seed in curves.index if seed in target.index and math.isfinite(target[seed])]
+    reached = [n for n in needed if n is not None]
+    return {"reached_reference": len(reached), "fixations_to_reference": _median(np.asarray(reached, float))}
+
+
 def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference="reset", variant="verged",
                     mode: str = "paper", noise_sigma: float = 1.0) -> pd.DataFrame:
     """Per scene, the median figures over seeds of a reference and a variant, from a sweep's table.
@@ -125,7 +149,10 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
         One row per scene and value: ``scene``, ``value``, ``seeds``, the medians of
         ``coverage``, ``field_mean_abs_rel_error``, ``field_gross_error_fraction`` and
         ``frames_per_fixation``; on the variant's rows, ``error_no_worse`` (seeds where its
-        mean error was at most the reference's on the same seed) and ``paired_seeds``.
+        mean error was at most the reference's on the same seed), ``paired_seeds``,
+        ``reached_reference`` (seeds on which it reached the reference's final coverage
+        within its fixations) and ``fixations_to_reference`` (the median fixation at which
+        those did).
         Empty when the table has no row of the variant.
 
     Raises
@@ -148,7 +175,36 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
         records.append({"scene": scene, "value": variant, **_group_figures(var),
                         "error_no_worse": int(((paired["var"] <= paired["ref"]) |
                                                (paired["ref"].isna() & paired["var"].isna())).sum()),
-                        "paired_seeds": int(len(paired))})
+                        "paired_seeds": int(len(paired)), **_reaching(ref, var)})
     columns = ["scene", "value", "seeds", "coverage", "field_mean_abs_rel_error", "field_gross_error_fraction",
-               "frames_per_fixation", "error_no_worse", "paired_seeds"]
-    return pd.DataFrame(records, columns=columns).astype({"error_no_worse": "Int64", "paired_seeds": "Int64"})
+               "frames_per_fixation", "error_no_worse", "paired_seeds", "reached_reference", "fixations_to_reference"]
+    return pd.DataFrame(records, columns=columns).astype({"error_no_worse": "Int64", "paired_seeds": "Int64",
+                                                          "reached_reference": "Int64"})
+
+
+def coverage_curves(table: pd.DataFrame, *, parameter: str = "stereo", reference="reset", variant="verged",
+                    mode: str = "paper", noise_sigma: float = 1.0) -> pd.DataFrame:
+    """Per scene and value, the median over seeds of the coverage after each fixation.
+
+    Parameters are those of :func:`variant_summary`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``scene``, ``value``, ``fixation`` (1-based), ``coverage`` (median, 0..1)
+        and ``seeds`` (runs that made that many fixations).
+    """
+    if parameter not in VARIANT_DEFAULTS:
+        raise ValueError(f"parameter must be a variant of the loop, one of {list(VARIANT_DEFAULTS)}, "
+                         f"got {parameter!r}")
+    tidy = tidy_table(table)
+    records = []
+    for value in (reference, variant):
+        rows = _variant_rows(tidy, parameter, value, mode, noise_sigma)
+        for scene in dict.fromkeys(rows["scene_name"]):
+            curves = _coverage_lists(rows[rows["scene_name"] == scene])
+            for k in range(max((len(c) for c in curves), default=0)):
+                at_k = np.asarray([c[k] for c in curves if len(c) > k], float)
+                records.append({"scene": scene, "value": value, "fixation": k + 1, "coverage": _median(at_k),
+                                "seeds": int(at_k.size)})
+    return pd.DataFrame(records, columns=["scene", "value", "fixation", "coverage", "seeds"])

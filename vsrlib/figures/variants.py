@@ -3,13 +3,15 @@
 :func:`plot_variant_summary` draws the table of
 :func:`vsrlib.evaluate.variants.variant_summary` (medians over a sweep's seeds, scored
 against ground truth there): coverage, mean and gross error and frames per fixation, one
-pair of bars per scene. The coverage after each fixation of single runs is drawn by
+pair of bars per scene; :func:`plot_coverage_curves` the medians of
+:func:`vsrlib.evaluate.variants.coverage_curves`, the coverage after each fixation, one
+panel per scene. The coverage after each fixation of single runs is drawn by
 :func:`vsrlib.figures.mapping.plot_coverage`.
 
 References
 ----------
 .. [1] A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic integration of
-   focus, camera vergence, and stereo", ICCV 1988, Section 6.2.
+   focus, camera vergence, and stereo", ICCV 1988, Sections 4.1.2, 4.2.2 and 6.2.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-__all__ = ["VARIANT_PANELS", "plot_variant_summary"]
+__all__ = ["VARIANT_PANELS", "plot_variant_summary", "plot_coverage_curves"]
 
 VARIANT_PANELS = (
     ("coverage", "coverage of the field (within 1 %), %", 100.0),
@@ -72,5 +74,53 @@ def plot_variant_summary(summary: pd.DataFrame, *, title: str = ""):
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle(title or "median over seeds, per scene")
+    fig.tight_layout()
+    return fig
+
+
+def plot_coverage_curves(curves: pd.DataFrame, *, title: str = ""):
+    """The median coverage after each fixation of a reference and a variant, one panel per scene.
+
+    Parameters
+    ----------
+    curves : pandas.DataFrame
+        From :func:`vsrlib.evaluate.variants.coverage_curves`: ``scene``, ``value``,
+        ``fixation``, ``coverage`` (0..1) and ``seeds``.
+    title : str
+
+    Returns
+    -------
+    fig : matplotlib Figure
+        Coverage in % against the fixation number; a line per value, labelled with its seeds.
+
+    Raises
+    ------
+    ValueError
+        ``curves`` is empty or lacks a column.
+    """
+    need = ["scene", "value", "fixation", "coverage", "seeds"]
+    if not isinstance(curves, pd.DataFrame) or not len(curves):
+        raise ValueError("curves must be a non-empty table from vsrlib.evaluate.variants.coverage_curves")
+    missing = [c for c in need if c not in curves.columns]
+    if missing:
+        raise ValueError(f"curves lacks the column(s) {missing}")
+    scenes = list(dict.fromkeys(curves["scene"]))
+    columns = min(len(scenes), 3)
+    rows_n = -(-len(scenes) // columns)
+    fig, axes = plt.subplots(rows_n, columns, figsize=(4.2 * columns, 3.2 * rows_n), squeeze=False, sharex=True)
+    for ax, scene in zip(axes.flat, scenes):
+        for k, value in enumerate(dict.fromkeys(curves["value"])):
+            line = curves[(curves["scene"] == scene) & (curves["value"] == value)]
+            if len(line):
+                ax.plot(line["fixation"], 100.0 * line["coverage"].astype(float), "o-", color=f"C{k}",
+                        label=f"{value} ({int(line['seeds'].max())} seeds)")
+        ax.set_title(scene)
+        ax.set_xlabel("fixation")
+        ax.set_ylabel("coverage (within 1 %), %")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(axes.flat)[len(scenes):]:
+        ax.set_visible(False)
+    fig.suptitle(title or "median coverage after each fixation")
     fig.tight_layout()
     return fig

@@ -134,6 +134,7 @@ from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.observer.estimate.merge_filter import (MergeFilterOptions, reliable_stereo_points,
                                                    searched_without_estimate, surface_patch)
+from vsrlib.observer.estimate.joint import JointWeights, estimate_jointly
 from vsrlib.observer.estimate.stereo import estimate_local_surface
 from vsrlib.observer.fixate import fixation as fixmod
 from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field, directions_from_angles
@@ -147,7 +148,7 @@ from vsrlib.observer.select.targets import (DEFAULT_STEP_RAD, WIDE_VIEW_HALF_WID
                                             select_target)
 
 __all__ = [
-    "MODES", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
+    "MODES", "ESTIMATIONS", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
     "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
     "ScanState", "FixationStep", "field_mapped_fraction",
     "first_target", "directions_to_avoid", "choose_visible_target", "select_step", "fixate_step",
@@ -155,6 +156,8 @@ __all__ = [
 ]
 
 MODES = ("paper", "full_grid")
+ESTIMATIONS = ("two_step", "joint")
+"""Fixation and surface estimation: two steps (the paper's, Section 5) or one criterion (Section 4.2.2)."""
 """Seeding modes of the local surface estimation
 (see :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`)."""
 
@@ -197,6 +200,8 @@ LOG_COLUMNS = (
     "cells_new", "cells_merged", "cells_replaced", "cells_rejected", "unproductive", "map_cells",
     "field_mapped_fraction",
     "frames_map_check", "frames_fixation", "frames_stereo", "frames", "seconds",
+    "joint_candidates", "joint_matches", "joint_vergence_offset_steps", "joint_relative_width", "joint_criterion",
+    "joint_two_step_criterion", "joint_coarseness", "joint_moved_mm",
 )
 """Columns of :attr:`Reconstruction.log`, one row per fixation (see :func:`reconstruct`)."""
 
@@ -359,6 +364,9 @@ class Reconstruction:
         P0.
     stop_reason : str
     parameters : dict
+    joints : list of JointEstimate or None
+        With ``estimation='joint'``: what the Section 4.2.2 criterion evaluated and chose
+        at each row (None for a failed fixation, and for every row of the two-step loop).
     """
 
     maps: list
@@ -373,6 +381,7 @@ class Reconstruction:
     stop_reason: str
     parameters: dict = field(default_factory=dict)
     prediction_rows: list = field(default_factory=list)
+    joints: list = field(default_factory=list)
 
     @property
     def map(self) -> SurfaceMap | None:
@@ -543,6 +552,8 @@ class RunSettings:
     fixation_options, stereo_options : dict
         Keyword options of the fixation and of the local surface estimation
         (``right_grid`` False unless given).
+    estimation : {'two_step', 'joint'}
+    joint_weights : JointWeights
     """
 
     fixations: int
@@ -554,6 +565,8 @@ class RunSettings:
     merge_filter: MergeFilterOptions
     fixation_options: dict
     stereo_options: dict
+    estimation: str = "two_step"
+    joint_weights: JointWeights = field(default_factory=JointWeights)
 
     @property
     def focus_options(self) -> dict | None:
@@ -659,6 +672,7 @@ class FixationStep:
     target: object = None
     record: object = None
     surface: object = None
+    joint: object = None
 
 
 # ------------------------------------------------------------------------- the steps
@@ -958,6 +972,8 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     step.row["frames_stereo"] = device.frames_grabbed - frames0
     step.row["stereo_valid_fraction"] = surface.valid_fraction
     step.row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
+    if settings.estimation == "joint":
+        surface = _estimate_jointly(settings, state, step, surface)
     keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter)
     step.row["patch_points"] = int(np.count_nonzero(keep))
     if keep.any():
@@ -972,6 +988,25 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     state.last_wide_view = (surface.left, surface.left_cam2home, surface.state.zoom,
                             None if surface.rectification is None else surface.rectification.valid_left)
     step.surface = surface
+
+
+def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationStep, surface):
+    """The fixation point and surface chosen together (Section 4.2.2); the chosen surface.
+
+    The two-step surface's pair serves every candidate; the chosen fixation point becomes
+    Pi (and P0 at the first fixation).
+    """
+    options = settings.stereo_options
+    matcher = {k: options[k] for k in ("half_width", "backend", "matcher_options", "hypotheses") if k in options}
+    step.joint = estimate_jointly(step.record, surface, weights=settings.joint_weights,
+                                  relative_width=options.get("relative_width", 0.05),
+                                  min_confidence=options.get("min_confidence", 0.2), matcher=matcher)
+    step.row.update(step.joint.log_row())
+    first = state.first_fixation_home is not None and np.array_equal(state.first_fixation_home, state.current)
+    state.current = np.asarray(step.joint.fixation_point_home, float)
+    if first:       # this fixation's point was P0 (no fixation before it succeeded)
+        state.first_fixation_home = state.current.copy()
+    return step.joint.surface
 
 
 def leave_tried_directions(settings: RunSettings, state: ScanState, step: FixationStep) -> None:
@@ -1019,6 +1054,7 @@ def _close_row(device, settings: RunSettings, state: ScanState, step: FixationSt
     run.predictions.append(step.prediction)
     run.prediction_rows.append(state.last_pair[0] if step.prediction is not None else None)
     run.choices.append(step.choice)
+    run.joints.append(step.joint)
     run.map_checks.append(step.checks)
     run.first_fixation_home = state.first_fixation_home
 
@@ -1069,7 +1105,7 @@ def _check_stereo_options(stereo_options) -> dict:
 
 
 def _settings(calibration, *, fixations, mode, field, start, weights, selection, merge_filter, fixation_options,
-              stereo_options) -> RunSettings:
+              stereo_options, estimation="two_step", joint_weights=None) -> RunSettings:
     """Every option of :func:`reconstruct` checked, before anything moves."""
     fixations = check_number("fixations", fixations, lo=1, hi=1000, integer=True)
     if mode not in MODES:
@@ -1080,12 +1116,15 @@ def _settings(calibration, *, fixations, mode, field, start, weights, selection,
     merge_filter = _option_object("merge_filter", merge_filter, MergeFilterOptions)
     fixation_options = _option_dict("fixation_options", fixation_options)
     stereo_options = _check_stereo_options(stereo_options)
+    if estimation not in ESTIMATIONS:
+        raise ValueError(f"estimation must be one of {ESTIMATIONS}, got {estimation!r}")
+    joint_weights = _option_object("joint_weights", joint_weights, JointWeights)
     if not isinstance(calibration, LensCalibration):
         raise TypeError(f"calibration must be a vsrlib.observer.cues.calibration.LensCalibration, "
                         f"got {type(calibration).__name__}")
     return RunSettings(fixations=fixations, mode=mode, bounds=bounds, start=_check_start(start), weights=weights,
                        selection=selection, merge_filter=merge_filter, fixation_options=fixation_options,
-                       stereo_options=stereo_options)
+                       stereo_options=stereo_options, estimation=estimation, joint_weights=joint_weights)
 
 
 def _parameters(settings: RunSettings) -> dict:
@@ -1100,7 +1139,8 @@ def _parameters(settings: RunSettings) -> dict:
             "min_new_cells": s.min_new_cells,
             "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
             "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
-            "unmapped_per": s.unmapped_per}
+            "unmapped_per": s.unmapped_per, "estimation": settings.estimation,
+            "joint_weights": asdict(settings.joint_weights)}
 
 
 def _starting_map(surface_map) -> SurfaceMap:
@@ -1116,7 +1156,8 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                 field=FIELD_OF_INTEREST_RAD, start="left_centre", surface_map: SurfaceMap | None = None,
                 weights: TargetWeights | None = None, selection: SelectionOptions | None = None,
                 merge_filter: MergeFilterOptions | None = None, fixation_options: dict | None = None,
-                stereo_options: dict | None = None, progress: bool = True) -> Reconstruction:
+                stereo_options: dict | None = None, estimation: str = "two_step",
+                joint_weights: JointWeights | None = None, progress: bool = True) -> Reconstruction:
     """Run the surface-reconstruction algorithm of Section 5 on a head.
 
     Parameters
@@ -1159,6 +1200,15 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         ``{"vergence_reset": False}`` for verged stereo, the paper's future work of Section 6.2);
         ``right_grid`` defaults to False here: no step of the loop reads the right
         image's focus grid, and it costs 11 full frames per fixation.
+    estimation : {'two_step', 'joint'}
+        'two_step' (the paper, Section 5): fixation, then the local surface at the
+        fixation point. 'joint' (the paper's future work, Section 4.2.2): after the
+        fixation, the fixation point and the local surface are chosen together by the
+        criterion of Section 4.2.2 over candidate vergences and seed widths, on the same
+        stereo pair (:func:`vsrlib.observer.estimate.joint.estimate_jointly`; no frame is
+        added, the matcher runs once more per distinct seeding).
+    joint_weights : JointWeights, optional
+        The criterion's weights (default ``JointWeights()``: 1 each).
     progress : bool
         Show a tqdm progress bar (on stderr).
 
@@ -1187,7 +1237,7 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
 
     settings = _settings(calibration, fixations=fixations, mode=mode, field=field, start=start, weights=weights,
                          selection=selection, merge_filter=merge_filter, fixation_options=fixation_options,
-                         stereo_options=stereo_options)
+                         stereo_options=stereo_options, estimation=estimation, joint_weights=joint_weights)
     current_map = _starting_map(surface_map)
     state = ScanState(surface_map=current_map, searched=np.zeros(current_map.shape, bool),
                       stereo_f_number=device.state.f_number)

@@ -216,6 +216,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--verged", action="store_true",
                    help="stereo on the verged pair the fixation registered (the paper's future work, Section "
                         "6.2) instead of the pair at zero vergence")
+    p.add_argument("--joint", action="store_true",
+                   help="choose the fixation point and the local surface together by the criterion of Section "
+                        "4.2.2 (the paper's future work) instead of fixating, then estimating")
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
@@ -323,7 +326,7 @@ def run(args) -> int:
     selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection, stereo_options={"vergence_reset": not args.verged},
-                      progress=not args.no_progress)
+                      estimation="joint" if args.joint else "two_step", progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:

@@ -445,21 +445,32 @@ def _future_run_cell(m: dict | None, variant: str) -> str:
 
 
 def _future_sweep_cell(m: dict | None, key: str) -> str:
-    """Per scene, the sweep's medians of the variant against the reference (coverage, mean error)."""
+    """Per scene, the sweep's medians of the variant against the reference (coverage, mean error, reach).
+
+    ``m[key]`` holds ``"scene.value"`` entries, the reference's value first for each scene.
+    """
     rows = (m or {}).get(key) if key else None
     if not key:
         return "—"
     if not rows:
         return "no rows of the variant in the sweep's table"
-    scenes = list(dict.fromkeys(k.split(".", 1)[0] for k in rows))
+    by_scene: dict = {}
+    for name, figures in rows.items():
+        scene, value = name.split(".", 1)
+        by_scene.setdefault(scene, []).append((value, figures))
     parts = []
-    for scene in scenes:
-        mine = {k.split(".", 1)[1]: v for k, v in rows.items() if k.split(".", 1)[0] == scene}
-        ref, var = (mine.get(v, {}) for v in ("reset", "verged"))
-        parts.append(f"{scene}: coverage {_figure_text(ref.get('coverage'), 'pct')} → "
-                     f"{_figure_text(var.get('coverage'), 'pct')}, error "
-                     f"{_figure_text(ref.get('field_mean_abs_rel_error'), 'pct3')} → "
-                     f"{_figure_text(var.get('field_mean_abs_rel_error'), 'pct3')} ({var.get('seeds', 0)} seeds)")
+    for scene, values in by_scene.items():
+        (_, ref), (_, var) = values[0], values[-1]
+        text = (f"{scene}: coverage {_figure_text(ref.get('coverage'), 'pct')} → "
+                f"{_figure_text(var.get('coverage'), 'pct')}, error "
+                f"{_figure_text(ref.get('field_mean_abs_rel_error'), 'pct3')} → "
+                f"{_figure_text(var.get('field_mean_abs_rel_error'), 'pct3')} ({var.get('seeds', 0)} seeds")
+        if var.get("reached_reference") is not None:
+            reach = var.get("fixations_to_reference")
+            text += (f"; the paper's coverage reached on {var['reached_reference']} of {var.get('paired_seeds', 0)}"
+                     + (f", median fixation {reach:g}" if isinstance(reach, (int, float)) and math.isfinite(reach)
+                        else ""))
+        parts.append(text + ")")
     return "; ".join(parts)
 
 

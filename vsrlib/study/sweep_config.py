@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "TARGET_CRITERIA", "ESTIMATIONS", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block", "task_id", "complete_task"]
+           "TARGET_CRITERIA", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
@@ -61,10 +61,6 @@ TARGET_CRITERIA = {"geometry": (0.0, 0.0), "image": (0.5, 0.5)}
 and 5 of Section 4.1.2 (:class:`vsrlib.observer.select.targets.TargetWeights`): none (the
 paper's geometry-only targets) or 0.5 each, the weight notebook 09 uses (half of the
 unit k4 the unknown view has, so geometry and the unknown field still lead)."""
-
-ESTIMATIONS = ("two_step", "joint")
-"""Values of ``estimation``: fixation, then surface estimation (the paper's two steps,
-Section 5) or both chosen by one criterion (Section 4.2.2, the paper's future work)."""
 
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
@@ -174,8 +170,10 @@ def _check_value(name: str, value, where: str):
         _fail(where, f"stereo must be one of {list(STEREO_PAIRS)}, got {value!r}")
     if name == "targets" and value not in TARGET_CRITERIA:
         _fail(where, f"targets must be one of {list(TARGET_CRITERIA)}, got {value!r}")
-    if name == "estimation" and value not in ESTIMATIONS:
-        _fail(where, f"estimation must be one of {list(ESTIMATIONS)}, got {value!r}")
+    if name == "estimation":
+        from vsrlib.observer.loop import ESTIMATIONS
+        if value not in ESTIMATIONS:
+            _fail(where, f"estimation must be one of {list(ESTIMATIONS)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

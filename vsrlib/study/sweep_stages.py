@@ -16,7 +16,8 @@ so a row's names are the notebook's ``metrics.json`` names:
   ``stereo`` parameter picks the stereo pair: ``reset`` (the paper's, vergence reset to
   zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``); its
   ``targets`` parameter the target criteria: ``geometry`` (the paper's) or ``image`` (also
-  the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`).
+  the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`);
+  its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2).
 * ``ablation`` (notebook 07): every single cue beside the integrated map.
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
@@ -147,7 +148,8 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset"}
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
-                      weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, progress=False)
+                      weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options,
+                      estimation=task.get("estimation") or "two_step", progress=False)
     metrics = reconstruction_metrics(world, run)
     if run.records and run.records[0] is not None:
         metrics["first_fixation"] = fixation_metrics(world, run.records[0])
