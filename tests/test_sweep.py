@@ -77,6 +77,7 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "focus"\nstereo = "verged"\n', r"stage 'focus' takes .* not \['stereo'\]"),
     ('[[grid]]\nstage = "reconstruct"\ntargets = "texture"\n', r"targets must be one of \['geometry', 'image'\]"),
     ('[[grid]]\nstage = "reconstruct"\nestimation = 1\n', r"estimation must be one of \['two_step', 'joint'\]"),
+    ('[[grid]]\nstage = "reconstruct"\nfusion = "mean"\n', r"fusion must be one of \['confidence', 'inverse_variance'\]"),
     ('[[grid]\nstage = "focus"\n', r"not valid TOML"),
     ('', r"needs at least one \[\[grid\]\] block"),
 ])
@@ -106,7 +107,7 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     assert complete_task(old_task)["stereo"] == "reset"
     assert complete_task({"stage": "focus", "seed": 0})["stereo"] is None
     # so do the later variants, and each one off its default is a new task
-    for name, value in (("targets", "image"), ("estimation", "joint")):
+    for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance")):
         paper = STAGE_PARAMETERS["reconstruct"][name]
         two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))
         assert two.task_ids[1] == plain.task_ids[0] and two.task_ids[0] not in plain.task_ids

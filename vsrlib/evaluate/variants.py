@@ -133,8 +133,8 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
     ----------
     table : pandas.DataFrame
         A sweep's table (tidied or not).
-    parameter : {'stereo', 'targets', 'estimation'}
-        The task parameter that names the variant; the other two are at their paper
+    parameter : {'stereo', 'targets', 'estimation', 'fusion'}
+        The task parameter that names the variant; the others are at their paper
         values (:data:`vsrlib.evaluate.sweep_summary.VARIANT_DEFAULTS`).
     reference, variant :
         Its two values compared.

@@ -977,7 +977,9 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter)
     step.row["patch_points"] = int(np.count_nonzero(keep))
     if keep.any():
-        report = state.surface_map.add_patch(surface_patch(surface, confidence, fixation=step.k - 1))
+        with_sigma = state.surface_map.fusion == "inverse_variance"
+        report = state.surface_map.add_patch(surface_patch(surface, confidence, fixation=step.k - 1,
+                                                           with_sigma=with_sigma))
         step.row.update(cells_new=report.n_new, cells_merged=report.n_merged, cells_replaced=report.n_replaced,
                         cells_rejected=report.n_rejected)
     state.searched |= searched_without_estimate(surface, keep, state.surface_map, half_width=settings.half_width)
@@ -1143,10 +1145,12 @@ def _parameters(settings: RunSettings) -> dict:
             "joint_weights": asdict(settings.joint_weights)}
 
 
-def _starting_map(surface_map) -> SurfaceMap:
+def _starting_map(surface_map, fusion: str = "confidence") -> SurfaceMap:
     if surface_map is None:
-        return SurfaceMap()
+        return SurfaceMap(fusion=fusion)
     if isinstance(surface_map, SurfaceMap):
+        if surface_map.fusion != fusion:
+            raise ValueError(f"fusion={fusion!r} but the surface_map given fuses by {surface_map.fusion!r}")
         return surface_map.copy()
     raise TypeError(f"surface_map must be a SurfaceMap or None, got {type(surface_map).__name__}")
 
@@ -1157,7 +1161,8 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
                 weights: TargetWeights | None = None, selection: SelectionOptions | None = None,
                 merge_filter: MergeFilterOptions | None = None, fixation_options: dict | None = None,
                 stereo_options: dict | None = None, estimation: str = "two_step",
-                joint_weights: JointWeights | None = None, progress: bool = True) -> Reconstruction:
+                joint_weights: JointWeights | None = None, fusion: str = "confidence",
+                progress: bool = True) -> Reconstruction:
     """Run the surface-reconstruction algorithm of Section 5 on a head.
 
     Parameters
@@ -1209,6 +1214,11 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
         added, the matcher runs once more per distinct seeding).
     joint_weights : JointWeights, optional
         The criterion's weights (default ``JointWeights()``: 1 each).
+    fusion : {'confidence', 'inverse_variance'}
+        How the map fuses estimates of a cell (:class:`~vsrlib.observer.map.surface_map.SurfaceMap`):
+        by the merge filter's confidence (the default), or by inverse variance, each
+        stereo point carrying its range's standard deviation from its disparity's
+        precision (:func:`vsrlib.observer.estimate.uncertainty.range_sigma`).
     progress : bool
         Show a tqdm progress bar (on stderr).
 
@@ -1238,13 +1248,14 @@ def reconstruct(device, calibration: LensCalibration, *, fixations: int = 6, mod
     settings = _settings(calibration, fixations=fixations, mode=mode, field=field, start=start, weights=weights,
                          selection=selection, merge_filter=merge_filter, fixation_options=fixation_options,
                          stereo_options=stereo_options, estimation=estimation, joint_weights=joint_weights)
-    current_map = _starting_map(surface_map)
+    current_map = _starting_map(surface_map, fusion)
     state = ScanState(surface_map=current_map, searched=np.zeros(current_map.shape, bool),
                       stereo_f_number=device.state.f_number)
     run = Reconstruction(maps=[], log=pd.DataFrame(columns=list(LOG_COLUMNS)),
                          occlusions=pd.DataFrame(columns=list(OCCLUSION_COLUMNS)), records=[], surfaces=[],
                          predictions=[], choices=[], map_checks=[], first_fixation_home=None,
-                         stop_reason=f"{settings.fixations} fixation(s) done", parameters=_parameters(settings))
+                         stop_reason=f"{settings.fixations} fixation(s) done",
+                         parameters={**_parameters(settings), "fusion": current_map.fusion})
     bar = tqdm(total=settings.fixations, desc=f"reconstruct ({mode})", unit="fixation", disable=not progress,
                file=sys.stderr, leave=True)
     try:

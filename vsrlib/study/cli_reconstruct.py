@@ -219,6 +219,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--joint", action="store_true",
                    help="choose the fixation point and the local surface together by the criterion of Section "
                         "4.2.2 (the paper's future work) instead of fixating, then estimating")
+    p.add_argument("--fusion", choices=("confidence", "inverse_variance"), default="confidence",
+                   help="how the map fuses the estimates of a cell: by the merge filter's confidence (default) "
+                        "or by inverse variance, each stereo point carrying its range's standard deviation")
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
@@ -326,7 +329,8 @@ def run(args) -> int:
     selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection, stereo_options={"vergence_reset": not args.verged},
-                      estimation="joint" if args.joint else "two_step", progress=not args.no_progress)
+                      estimation="joint" if args.joint else "two_step", fusion=args.fusion,
+                      progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:

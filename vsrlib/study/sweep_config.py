@@ -20,6 +20,7 @@ product of its lists::
     stereo = ["reset", "verged"]           # the stereo pair: the paper's reset vergence or verged
     targets = ["geometry", "image"]        # target criteria: f(P) and criterion 8, or also 2 and 5
     estimation = ["two_step", "joint"]     # fixation, then stereo (the paper's), or one criterion (4.2.2)
+    fusion = ["confidence", "inverse_variance"]   # how the map fuses a cell's estimates
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -49,7 +50,7 @@ STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation")
+                     "estimation", "fusion")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -67,12 +68,12 @@ STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
-                    "targets": "geometry", "estimation": "two_step"},
+                    "targets": "geometry", "estimation": "two_step", "fusion": "confidence"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6},
 }
 """Each stage's parameters and their defaults."""
 
-LATER_PARAMETERS = ("stereo", "targets", "estimation")
+LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -174,6 +175,10 @@ def _check_value(name: str, value, where: str):
         from vsrlib.observer.loop import ESTIMATIONS
         if value not in ESTIMATIONS:
             _fail(where, f"estimation must be one of {list(ESTIMATIONS)}, got {value!r}")
+    if name == "fusion":
+        from vsrlib.observer.map.surface_map import FUSIONS
+        if value not in FUSIONS:
+            _fail(where, f"fusion must be one of {list(FUSIONS)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

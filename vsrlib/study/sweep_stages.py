@@ -17,7 +17,8 @@ so a row's names are the notebook's ``metrics.json`` names:
   zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``); its
   ``targets`` parameter the target criteria: ``geometry`` (the paper's) or ``image`` (also
   the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`);
-  its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2).
+  its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2); its
+  ``fusion`` parameter how the map fuses a cell's estimates: ``confidence`` or ``inverse_variance``.
 * ``ablation`` (notebook 07): every single cue beside the integrated map.
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
@@ -149,7 +150,8 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options,
-                      estimation=task.get("estimation") or "two_step", progress=False)
+                      estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
+                      progress=False)
     metrics = reconstruction_metrics(world, run)
     if run.records and run.records[0] is not None:
         metrics["first_fixation"] = fixation_metrics(world, run.records[0])

@@ -37,6 +37,7 @@ from vsrlib.common.transforms import transform_points
 from vsrlib.common.validate import check_number
 from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
 from vsrlib.observer.estimate.stereo import LocalSurface
+from vsrlib.observer.estimate.uncertainty import range_sigma
 from vsrlib.observer.map.field import angles_from_points
 from vsrlib.observer.map.patch import patch_from_camera_points
 from vsrlib.observer.map.surface_map import SurfaceMap
@@ -272,17 +273,20 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
     return keep, confidence
 
 
-def surface_patch(local_surface: LocalSurface, confidence: np.ndarray, *, fixation: int):
+def surface_patch(local_surface: LocalSurface, confidence: np.ndarray, *, fixation: int, with_sigma: bool = False):
     """The home-frame :class:`~vsrlib.observer.map.patch.SurfacePatch` of the points with ``confidence`` > 0.
 
     The left-camera point image is moved to the home frame by the pose the pair was
     grabbed at (rigid transform only, Section 5 step 3); ``confidence`` (H, W) is the
-    weight of each point in the merge (:func:`reliable_stereo_points`).
+    weight of each point in the merge (:func:`reliable_stereo_points`). With
+    ``with_sigma`` each point carries its range's standard deviation
+    (:func:`vsrlib.observer.estimate.uncertainty.range_sigma`), for a map that fuses by
+    inverse variance; a point without a finite one is left out.
     """
     state = local_surface.state
     return patch_from_camera_points(local_surface.P_left, confidence, local_surface.left_cam2home,
                                     camera2home(state, "right"), zoom_m=state.zoom, fixation=fixation,
-                                    cue="stereo")
+                                    cue="stereo", sigma=range_sigma(local_surface) if with_sigma else None)
 
 
 def patch_from_local_surface(local_surface: LocalSurface, *, fixation: int,

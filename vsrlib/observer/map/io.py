@@ -59,7 +59,8 @@ def save_map(surface_map: SurfaceMap, path) -> Path:
     meta = {"format_version": MAP_FORMAT_VERSION, "azimuth_min": surface_map.azimuth_min,
             "elevation_max": surface_map.elevation_max, "shape": list(surface_map.shape),
             "resolution": surface_map.resolution, "relative_tolerance": surface_map.relative_tolerance,
-            "discontinuity": surface_map.discontinuity, "history": [h.as_dict() for h in surface_map.history]}
+            "discontinuity": surface_map.discontinuity, "fusion": surface_map.fusion,
+            "history": [h.as_dict() for h in surface_map.history]}
     return save_array(path.parent, path.stem, meta=np.array(json.dumps(meta)), **surface_map.mapped_cells())
 
 
@@ -93,8 +94,10 @@ def load_map(path) -> SurfaceMap:
             raise ValueError(f"{path}: surface map format {meta.get('format_version')!r}, "
                              f"this code reads {MAP_FORMAT_VERSION}")
         cells = {name: data[name] for name in ("rows", "cols") + CELL_ARRAYS}
+        # a map saved before fusion was an option fused by confidence
         return SurfaceMap.from_mapped_cells(cells, **{key: meta[key] for key in _GRID_KEYS},
-                                            history=[MergeReport(**h) for h in meta["history"]])
+                                            history=[MergeReport(**h) for h in meta["history"]],
+                                            fusion=meta.get("fusion", "confidence"))
 
 
 def _ply_header(n_vertices: int, n_faces: int | None) -> list[str]:

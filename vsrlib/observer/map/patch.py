@@ -49,12 +49,17 @@ class SurfacePatch:
         Focal length of the lenses when the pair was grabbed.
     rows, cols : (N,) float ndarray, px, optional
         Pixel (row, col) of each point in the left image; both or neither.
+    sigma_m : (N,) float ndarray, m, optional
+        The standard deviation of each point's range, the cue's own uncertainty (for
+        stereo: :func:`vsrlib.observer.estimate.uncertainty.range_sigma`); a map that
+        fuses by inverse variance needs it.
 
     Raises
     ------
     ValueError, TypeError
         Wrong shapes, non-finite points, confidences outside 0..1 or all zero, an
-        unknown cue, a negative fixation number, a non-rigid transform.
+        unknown cue, a negative fixation number, a non-rigid transform, a sigma that is
+        not finite and > 0.
 
     References
     ----------
@@ -70,6 +75,7 @@ class SurfacePatch:
     zoom_m: float
     rows: np.ndarray | None = None
     cols: np.ndarray | None = None
+    sigma_m: np.ndarray | None = None
 
     def __post_init__(self):
         P = as_float_array("points_home", self.points_home)
@@ -101,9 +107,16 @@ class SurfacePatch:
             rows, cols = as_float_array("rows", self.rows), as_float_array("cols", self.cols)
             if rows.shape != (len(P),) or cols.shape != (len(P),):
                 raise ValueError(f"rows and cols must have shape ({len(P)},), got {rows.shape} and {cols.shape}")
+        sigma = None
+        if self.sigma_m is not None:
+            sigma = as_float_array("sigma_m", self.sigma_m)
+            if sigma.shape != (len(P),):
+                raise ValueError(f"sigma_m must have shape ({len(P)},) to match points_home, got {sigma.shape}")
+            if not np.all(np.isfinite(sigma) & (sigma > 0)):
+                raise ValueError("sigma_m must be finite and > 0 (m) for every point")
         for name, value in (("points_home", P), ("confidence", c), ("left_cam2home", left),
                             ("right_cam2home", right), ("zoom_m", zoom), ("rows", rows), ("cols", cols),
-                            ("fixation", int(self.fixation))):
+                            ("fixation", int(self.fixation)), ("sigma_m", sigma)):
             object.__setattr__(self, name, value)
 
     def __len__(self) -> int:
@@ -111,7 +124,7 @@ class SurfacePatch:
 
 
 def patch_from_camera_points(P_left, confidence, left_cam2home, right_cam2home, *, zoom_m: float,
-                             fixation: int, cue: str = "stereo", origin=(0, 0)) -> SurfacePatch:
+                             fixation: int, cue: str = "stereo", origin=(0, 0), sigma=None) -> SurfacePatch:
     """Turn a left-camera point image into a home-frame patch (rigid transform only).
 
     Parameters
@@ -130,6 +143,9 @@ def patch_from_camera_points(P_left, confidence, left_cam2home, right_cam2home, 
     origin : (int, int), px
         (row, col) of the point image's first pixel in the full left image, for a
         point image of a window.
+    sigma : (H, W) float ndarray, m, optional
+        Standard deviation of each pixel's range; given, a pixel without a finite
+        positive one is not valid, and the patch carries ``sigma_m``.
 
     Returns
     -------
@@ -160,10 +176,16 @@ def patch_from_camera_points(P_left, confidence, left_cam2home, right_cam2home, 
         raise TypeError(f"origin must be (row, col) in px, got {origin!r}") from None
     with np.errstate(invalid="ignore"):
         valid = np.all(np.isfinite(P), axis=2) & np.isfinite(c) & (c > 0) & (P[..., 2] > 0)
+        if sigma is not None:
+            sigma = as_float_array("sigma", sigma)
+            if sigma.shape != P.shape[:2]:
+                raise ValueError(f"sigma must have shape {P.shape[:2]} to match P_left, got {sigma.shape}")
+            valid &= np.isfinite(sigma) & (sigma > 0)
     if not np.any(valid):
         raise ValueError("P_left has no valid point (all NaN, behind the camera or of zero confidence): "
                          "nothing to merge")
     rows, cols = np.nonzero(valid)
     return SurfacePatch(points_home=transform_points(left, P[valid]), confidence=np.clip(c[valid], 0.0, 1.0),
                         fixation=fixation, cue=cue, left_cam2home=left, right_cam2home=right_cam2home,
-                        zoom_m=zoom_m, rows=rows + r0, cols=cols + c0)
+                        zoom_m=zoom_m, rows=rows + r0, cols=cols + c0,
+                        sigma_m=None if sigma is None else sigma[valid])

@@ -44,6 +44,19 @@ into a cell: at equal confidence a patch grabbed at a longer focal length (more 
 per cell) outweighs one at 17.5 mm, and a cell confirmed by several patches resists a
 single contrary one.
 
+Fusion by uncertainty (``fusion="inverse_variance"``, an option)
+----------------------------------------------------------------
+Each point then carries the standard deviation of its range (``SurfacePatch.sigma_m``,
+the cue's own: for stereo, from the disparity's precision). A point weighs
+``confidence / sigma²``; a patch's estimate of a cell is the weighted mean of its
+inliers and its precision (the cell's weight, 1/m²) the *mean* of their weights, not the
+sum: neighbouring pixels of one patch share their matching windows, so their errors are
+taken as fully correlated (the conservative choice; summing would claim a cell of 25
+pixels is five times more precise than one pixel). Two estimates of a cell agree when
+their ranges differ by at most :data:`AGREEMENT_SIGMAS` combined standard deviations;
+they are then fused by inverse variance (the weights add). A gross disagreement is never
+averaged: the more precise estimate keeps or takes the cell, and the count says which.
+
 Provenance: every cell keeps the fixation number and cue of its dominant contribution
 (the one with the largest single weight) and the number of patches merged into it.
 Keeping every contribution of every cell would need a variable-length list per cell
@@ -73,13 +86,19 @@ from vsrlib.common.validate import check_number
 from vsrlib.observer.map.field import angles_from_points, check_angle_range
 from vsrlib.observer.map.patch import CUES, SurfacePatch
 
-__all__ = ["DEFAULT_RESOLUTION_RAD", "CELL_ARRAYS", "MergeReport", "MapPoints", "MapBorder", "SurfaceMap"]
+__all__ = ["DEFAULT_RESOLUTION_RAD", "CELL_ARRAYS", "FUSIONS", "AGREEMENT_SIGMAS", "MergeReport", "MapPoints",
+           "MapBorder", "SurfaceMap"]
 
 DEFAULT_RESOLUTION_RAD = math.radians(0.1)
 """Default cell size of the direction grid (rad), 0.1 deg."""
 
 CELL_ARRAYS = ("point", "weight", "dominant_weight", "fixation", "cue", "count")
 """Names of the per-cell state arrays (:meth:`SurfaceMap.mapped_cells`)."""
+
+FUSIONS = ("confidence", "inverse_variance")
+"""How a cell's estimates are fused: by summed confidence (the default) or by inverse variance."""
+AGREEMENT_SIGMAS = 3.0
+"""Inverse-variance fusion: two estimates agree within this many combined standard deviations."""
 
 _MIN_RANGE_M = 1e-6
 
@@ -191,12 +210,17 @@ class MapBorder:
 def _patch_points_in_grid(surface_map: "SurfaceMap", patch: SurfacePatch):
     """The patch's usable points as (cell, range, weight, point), sorted by cell then range.
 
+    The weight is the point's confidence, over its range variance for a map that fuses by
+    inverse variance.
+
     Returns those arrays (flat cell index ``row * n_az + col``) and the number of
     points that fell outside the grid.
     """
     az, el, r = angles_from_points(patch.points_home)
     rows, cols, inside = surface_map.cell_index(az, el)
     w = patch.confidence
+    if surface_map.fusion == "inverse_variance":   # confidence over variance (1/m²)
+        w = w / patch.sigma_m ** 2
     keep = inside & (w > 0) & (r > _MIN_RANGE_M)
     n_outside = int(np.count_nonzero(~inside))
     cell = rows[keep] * surface_map.shape[1] + cols[keep]
@@ -220,6 +244,8 @@ def _consistent_cell_estimates(cell, r, w, P, tolerance: float):
     points : (G, 3) float ndarray, m
         Their weighted mean.
     n_inconsistent : int
+    inliers : (G,) int ndarray
+        The number of inliers of each cell.
     """
     first = np.r_[True, cell[1:] != cell[:-1]]
     starts = np.flatnonzero(first)
@@ -236,7 +262,8 @@ def _consistent_cell_estimates(cell, r, w, P, tolerance: float):
     w_new = np.bincount(group, weights=wi, minlength=n_groups)
     P_new = np.stack([np.bincount(group, weights=wi * P[:, k], minlength=n_groups) for k in range(3)],
                      axis=1) / w_new[:, None]
-    return cell[starts], w_new, P_new, int(np.count_nonzero(~inlier))
+    n_inliers = np.bincount(group, weights=inlier.astype(float), minlength=n_groups).astype(int)
+    return cell[starts], w_new, P_new, int(np.count_nonzero(~inlier)), n_inliers
 
 
 # ---------------------------------------------------------------------------- the map
@@ -257,6 +284,10 @@ class SurfaceMap:
     discontinuity : float
         Neighbouring cells whose ranges differ by more than this fraction belong to
         different surface patches (segments), default 0.05.
+    fusion : {'confidence', 'inverse_variance'}
+        How estimates of a cell are weighed and fused (see the module docstring):
+        by confidence (the default), or by inverse variance, each patch then carrying
+        ``sigma_m``; the cells' weights are then precisions (1/m²).
 
     See Also
     --------
@@ -272,7 +303,7 @@ class SurfaceMap:
     def __init__(self, *, azimuth_range=(math.radians(-45.0), math.radians(45.0)),
                  elevation_range=(math.radians(-25.0), math.radians(25.0)),
                  resolution: float = DEFAULT_RESOLUTION_RAD, relative_tolerance: float = 0.02,
-                 discontinuity: float = 0.05):
+                 discontinuity: float = 0.05, fusion: str = "confidence"):
         self.resolution = check_number("resolution", resolution, lo=0, lo_open=True)
         if self.resolution > math.radians(5.0):
             raise ValueError(f"resolution must be at most 5 deg (0.0873 rad), got {resolution!r} "
@@ -281,6 +312,9 @@ class SurfaceMap:
         el0, el1 = check_angle_range("elevation_range", elevation_range, math.pi / 2)
         self.relative_tolerance = check_number("relative_tolerance", relative_tolerance, lo=0, lo_open=True)
         self.discontinuity = check_number("discontinuity", discontinuity, lo=0, lo_open=True)
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
+        self.fusion = fusion
         n_az = int(math.ceil((az1 - az0) / self.resolution - 1e-6))
         n_el = int(math.ceil((el1 - el0) / self.resolution - 1e-6))
         if n_az * n_el > 20_000_000:
@@ -423,12 +457,19 @@ class SurfaceMap:
         """
         if not isinstance(patch, SurfacePatch):
             raise TypeError(f"add_patch needs a SurfacePatch, got {type(patch).__name__}")
+        inverse_variance = self.fusion == "inverse_variance"
+        if inverse_variance and patch.sigma_m is None:
+            raise ValueError("this map fuses by inverse variance: the patch needs sigma_m (each point's range "
+                             "standard deviation, m)")
         cell, r, w, P, n_outside = _patch_points_in_grid(self, patch)
         if cell.size == 0:
             report = MergeReport(patch.fixation, patch.cue, len(patch), n_outside, 0, 0, 0, 0, 0, 0)
             self.history.append(report)
             return report
-        cells, w_new, P_new, n_inconsistent = _consistent_cell_estimates(cell, r, w, P, self.relative_tolerance)
+        cells, w_new, P_new, n_inconsistent, n_inliers = _consistent_cell_estimates(cell, r, w, P,
+                                                                                    self.relative_tolerance)
+        if inverse_variance:    # the points' errors taken as fully correlated: the mean precision
+            w_new = w_new / np.maximum(n_inliers, 1)
         rr, cc = np.divmod(cells, self.shape[1])
         empty, agree, replace, reject = self._merge_cell_estimates(rr, cc, w_new, P_new, patch.fixation,
                                                                    CUES.index(patch.cue))
@@ -449,7 +490,12 @@ class SurfaceMap:
         r_old = np.linalg.norm(P_old, axis=1)
         r_new = np.linalg.norm(P_new, axis=1)
         empty = W_old <= 0
-        agree = ~empty & (np.abs(r_new - r_old) <= tol * r_old)
+        if self.fusion == "inverse_variance":
+            with np.errstate(divide="ignore"):
+                bound = AGREEMENT_SIGMAS * np.sqrt(1.0 / np.where(empty, 1.0, W_old) + 1.0 / w_new)
+        else:
+            bound = tol * r_old
+        agree = ~empty & (np.abs(r_new - r_old) <= bound)
         replace = ~empty & ~agree & (w_new > W_old)
         reject = ~empty & ~agree & ~replace
         take = empty | replace
@@ -675,7 +721,7 @@ class SurfaceMap:
     @classmethod
     def from_mapped_cells(cls, cells: dict, *, azimuth_min: float, elevation_max: float, shape,
                           resolution: float, relative_tolerance: float, discontinuity: float,
-                          history=()) -> "SurfaceMap":
+                          history=(), fusion: str = "confidence") -> "SurfaceMap":
         """A map rebuilt from its grid parameters and :meth:`mapped_cells` (e.g. read from a file).
 
         Parameters
@@ -691,6 +737,7 @@ class SurfaceMap:
         relative_tolerance, discontinuity : float
             The merge and segmentation parameters (see the class).
         history : sequence of MergeReport
+        fusion : {'confidence', 'inverse_variance'}
 
         Notes
         -----
@@ -704,6 +751,9 @@ class SurfaceMap:
         new.shape = tuple(int(v) for v in shape)
         new.relative_tolerance = float(relative_tolerance)
         new.discontinuity = float(discontinuity)
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
+        new.fusion = fusion
         new._allocate_cells()
         rows, cols = cells["rows"], cells["cols"]
         for name in CELL_ARRAYS:
