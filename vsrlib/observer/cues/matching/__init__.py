@@ -35,6 +35,10 @@ Modules (import each name from the module that defines it):
     least-squares (Lucas-Kanade) step along the epipolar line, against pixel locking.
 ``triangulate``
     Geometry of a parallel-axis pair: disparity to points and depth to disparity.
+``precision``
+    :func:`~vsrlib.observer.cues.matching.precision.disparity_precision`: each
+    disparity's standard deviation from its window's gradient and matching cost (the
+    bound of the refinement's least squares).
 
 Conventions: images are indexed ``(row, col)``; a left pixel ``(r, c)`` with disparity
 ``d >= 0`` matches the right pixel ``(r, c - d)``; disparities in pixels, points in
