@@ -139,10 +139,15 @@ def test_future_work_section_shows_paper_then_variant(tmp_path):
                                                      "field_mean_abs_rel_error": math.nan},
                                       "corridor.reset": {"coverage": 0.4, "seeds": 20},
                                       "corridor.verged": {"coverage": 0.5, "seeds": 19, "reached_reference": 12,
-                                                          "paired_seeds": 19, "fixations_to_reference": 4.5}}}}
+                                                          "paired_seeds": 19, "fixations_to_reference": 4.5},
+                                      # sorted keys put this variant first: its paired seeds say it is the variant
+                                      "clutter.joint": {"coverage": 0.2, "seeds": 20, "paired_seeds": 20,
+                                                        "reached_reference": 18, "fixations_to_reference": 4},
+                                      "clutter.two_step": {"coverage": 0.1, "seeds": 20, "paired_seeds": None}}}}
     text = "\n".join(rep._future_work_section(config, metrics))
     assert "coverage 25.0% → 20.0%" in text and "not reached in 6 fixations" in text
     assert "lab: coverage 30.0% → 10.0%, error — → — (20 seeds)" in text
     assert ("corridor: coverage 40.0% → 50.0%, error — → — (19 seeds; the paper's coverage reached on 12 of 19, "
             "median fixation 4.5)") in text
+    assert "clutter: coverage 10.0% → 20.0%, error — → — (20 seeds; the paper's coverage reached on 18 of 20" in text
     assert "not measured (run the notebook)" in "\n".join(rep._future_work_section(config, {"n": None}))

@@ -447,7 +447,9 @@ def _future_run_cell(m: dict | None, variant: str) -> str:
 def _future_sweep_cell(m: dict | None, key: str) -> str:
     """Per scene, the sweep's medians of the variant against the reference (coverage, mean error, reach).
 
-    ``m[key]`` holds ``"scene.value"`` entries, the reference's value first for each scene.
+    ``m[key]`` holds ``"scene.value"`` entries; the variant's carries ``paired_seeds`` (the
+    reference's has none), else the reference is the first of the scene (metrics files sort
+    their keys, so the order alone cannot tell).
     """
     rows = (m or {}).get(key) if key else None
     if not key:
@@ -460,6 +462,9 @@ def _future_sweep_cell(m: dict | None, key: str) -> str:
         by_scene.setdefault(scene, []).append((value, figures))
     parts = []
     for scene, values in by_scene.items():
+        if len(values) == 2 and values[0][1].get("paired_seeds") is not None \
+                and values[1][1].get("paired_seeds") is None:
+            values = values[::-1]
         (_, ref), (_, var) = values[0], values[-1]
         text = (f"{scene}: coverage {_figure_text(ref.get('coverage'), 'pct')} → "
                 f"{_figure_text(var.get('coverage'), 'pct')}, error "
