@@ -31,6 +31,15 @@ VARIANT_PANELS = (
 """(column, axis label, scale) of the panels of :func:`plot_variant_summary`."""
 
 
+def _check_table(name: str, table, need: list, source: str) -> None:
+    """A non-empty DataFrame with the columns ``need``, else a ValueError naming it and its source."""
+    if not isinstance(table, pd.DataFrame) or not len(table):
+        raise ValueError(f"{name} must be a non-empty table from vsrlib.evaluate.variants.{source}")
+    missing = [c for c in need if c not in table.columns]
+    if missing:
+        raise ValueError(f"{name} lacks the column(s) {missing}")
+
+
 def plot_variant_summary(summary: pd.DataFrame, *, title: str = ""):
     """Medians over seeds of a reference and a variant, per scene, one panel per figure.
 
@@ -52,12 +61,8 @@ def plot_variant_summary(summary: pd.DataFrame, *, title: str = ""):
     ValueError
         ``summary`` is empty or lacks a column.
     """
-    need = ["scene", "value", "seeds", *(c for c, _, _ in VARIANT_PANELS)]
-    if not isinstance(summary, pd.DataFrame) or not len(summary):
-        raise ValueError("summary must be a non-empty table from vsrlib.evaluate.variants.variant_summary")
-    missing = [c for c in need if c not in summary.columns]
-    if missing:
-        raise ValueError(f"summary lacks the column(s) {missing}")
+    _check_table("summary", summary, ["scene", "value", "seeds", *(c for c, _, _ in VARIANT_PANELS)],
+                 "variant_summary")
     scenes = list(dict.fromkeys(summary["scene"]))
     values = list(dict.fromkeys(summary["value"]))
     width = 0.8 / len(values)
@@ -98,12 +103,7 @@ def plot_coverage_curves(curves: pd.DataFrame, *, title: str = ""):
     ValueError
         ``curves`` is empty or lacks a column.
     """
-    need = ["scene", "value", "fixation", "coverage", "seeds"]
-    if not isinstance(curves, pd.DataFrame) or not len(curves):
-        raise ValueError("curves must be a non-empty table from vsrlib.evaluate.variants.coverage_curves")
-    missing = [c for c in need if c not in curves.columns]
-    if missing:
-        raise ValueError(f"curves lacks the column(s) {missing}")
+    _check_table("curves", curves, ["scene", "value", "fixation", "coverage", "seeds"], "coverage_curves")
     scenes = list(dict.fromkeys(curves["scene"]))
     columns = min(len(scenes), 3)
     rows_n = -(-len(scenes) // columns)

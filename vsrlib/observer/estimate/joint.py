@@ -161,6 +161,8 @@ class JointEstimate:
         R_a(a_L), R_a(a_R): the fixation's settled focus ranges.
     tolerance : float
         The agreement tolerance (relative) the disagreement terms are measured in.
+    weights : JointWeights
+        The weights the criterion was evaluated with.
     """
 
     candidates: list

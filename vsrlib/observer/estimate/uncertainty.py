@@ -9,8 +9,8 @@ parallel pair or the rectified verged pair: the disparity is the rectified one).
 
 On the lab scene the deviation tracks the true error (measured on two full-grid patches:
 median |error| / sigma 0.79 and 0.85 where 0.67 would be exact, and the median error grows
-with sigma across its quartiles, from 0.03 px to 0.25 px); the heavy tail is the gross
-matches that no precision model predicts.
+with sigma, from 0.03 px in its lowest quarter to 0.25 px in its top 5 %); the heavy tail is
+the gross matches that no precision model predicts.
 
 References
 ----------
