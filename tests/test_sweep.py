@@ -106,7 +106,11 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     assert task_id(old_task, plain.payloads[plain.task_ids[0]]) == plain.task_ids[0]
     assert complete_task(old_task)["stereo"] == "reset"
     assert complete_task({"stage": "focus", "seed": 0})["stereo"] is None
-    # so do the later variants, and each one off its default is a new task
+    # so do the later variants, and each one off its default is a new task; the summaries' paper values
+    # are the sweep's defaults
+    from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS
+    from vsrlib.study.sweep_config import LATER_PARAMETERS
+    assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS}
     for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance")):
         paper = STAGE_PARAMETERS["reconstruct"][name]
         two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))

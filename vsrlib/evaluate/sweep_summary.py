@@ -52,7 +52,9 @@ _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "qu
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence"}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
-their paper values: a table without one of them ran the paper's version."""
+their paper values: a table without one of them ran the paper's version. (The sweep's own
+defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
+import the drivers, and ``tests/test_sweep.py`` checks that the two agree.)"""
 _TIDY = "vsrlib.sweep_summary.tidy"
 _NOISE_FIGURES = (("focus", "median_abs_rel_depth_error_105mm_held_out"), ("focus", "found_fraction_105mm_held_out"),
                   ("reconstruct", "field_mean_abs_rel_error"), ("reconstruct", "coverage"))

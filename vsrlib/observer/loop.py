@@ -148,18 +148,18 @@ from vsrlib.observer.select.targets import (DEFAULT_STEP_RAD, WIDE_VIEW_HALF_WID
                                             select_target)
 
 __all__ = [
-    "MODES", "ESTIMATIONS", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS", "DEFAULT_UNPRODUCTIVE_RADIUS_RAD",
-    "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
+    "MODES", "ESTIMATIONS", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS",
+    "DEFAULT_UNPRODUCTIVE_RADIUS_RAD", "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
     "ScanState", "FixationStep", "field_mapped_fraction",
     "first_target", "directions_to_avoid", "choose_visible_target", "select_step", "fixate_step",
     "estimate_and_merge", "leave_tried_directions", "reconstruct",
 ]
 
 MODES = ("paper", "full_grid")
-ESTIMATIONS = ("two_step", "joint")
-"""Fixation and surface estimation: two steps (the paper's, Section 5) or one criterion (Section 4.2.2)."""
 """Seeding modes of the local surface estimation
 (see :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`)."""
+ESTIMATIONS = ("two_step", "joint")
+"""Fixation and surface estimation: two steps (the paper's, Section 5) or one criterion (Section 4.2.2)."""
 
 DEFAULT_STEPS_RAD = {"paper": DEFAULT_STEP_RAD, "full_grid": WIDE_VIEW_HALF_WIDTH_RAD}
 """Default step past the border by mode (rad): the paper's 1 deg (Section 6.3) for its
@@ -963,7 +963,8 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 5 (step 3), 6.2 and 6.3.
     """
     state.current = np.asarray(step.record.fixation_point_home, float)
-    if state.first_fixation_home is None:
+    first = state.first_fixation_home is None
+    if first:
         state.first_fixation_home = state.current.copy()
     frames0 = device.frames_grabbed
     device.move(f_number=state.stereo_f_number)
@@ -973,7 +974,7 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     step.row["stereo_valid_fraction"] = surface.valid_fraction
     step.row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
     if settings.estimation == "joint":
-        surface = _estimate_jointly(settings, state, step, surface)
+        surface = _estimate_jointly(settings, state, step, surface, first=first)
     keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter)
     step.row["patch_points"] = int(np.count_nonzero(keep))
     if keep.any():
@@ -992,11 +993,11 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     step.surface = surface
 
 
-def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationStep, surface):
+def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationStep, surface, *, first: bool):
     """The fixation point and surface chosen together (Section 4.2.2); the chosen surface.
 
     The two-step surface's pair serves every candidate; the chosen fixation point becomes
-    Pi (and P0 at the first fixation).
+    Pi (and P0 at the ``first`` successful fixation).
     """
     options = settings.stereo_options
     matcher = {k: options[k] for k in ("half_width", "backend", "matcher_options", "hypotheses") if k in options}
@@ -1004,9 +1005,8 @@ def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationSte
                                   relative_width=options.get("relative_width", 0.05),
                                   min_confidence=options.get("min_confidence", 0.2), matcher=matcher)
     step.row.update(step.joint.log_row())
-    first = state.first_fixation_home is not None and np.array_equal(state.first_fixation_home, state.current)
     state.current = np.asarray(step.joint.fixation_point_home, float)
-    if first:       # this fixation's point was P0 (no fixation before it succeeded)
+    if first:
         state.first_fixation_home = state.current.copy()
     return step.joint.surface
 

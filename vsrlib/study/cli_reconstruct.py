@@ -36,6 +36,7 @@ import tempfile
 from pathlib import Path
 
 from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
+from vsrlib.observer.map.surface_map import FUSIONS
 
 __all__ = ["DEFAULT_CALIBRATION", "FIGURE_NAMES", "save_reconstruction_figures", "write_reconstruction",
            "add_subparser", "build_parser", "main"]
@@ -219,7 +220,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--joint", action="store_true",
                    help="choose the fixation point and the local surface together by the criterion of Section "
                         "4.2.2 (the paper's future work) instead of fixating, then estimating")
-    p.add_argument("--fusion", choices=("confidence", "inverse_variance"), default="confidence",
+    p.add_argument("--fusion", choices=FUSIONS, default="confidence",
                    help="how the map fuses the estimates of a cell: by the merge filter's confidence (default) "
                         "or by inverse variance, each stereo point carrying its range's standard deviation")
     p.add_argument("--quick", action="store_true",

@@ -63,7 +63,7 @@ import numpy as np
 import pandas as pd
 
 from vsrlib.common.head import BASELINE_M, VERGENCE_STEP_RAD, camera2home
-from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
+from vsrlib.common.optics import focal_length_px, project
 from vsrlib.common.transforms import invert_transform, transform_points
 from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.vergence import optic_point, vergence_point, vergence_ranges
@@ -237,11 +237,11 @@ def stereo_range(surface: LocalSurface, point_home, optic_home, *, half_window_p
     ``half_window_px`` of where ``point_home`` projects into the pair's left image; NaN
     when none is valid there (or it projects off the image or behind the camera).
     """
-    P = transform_points(invert_transform(surface.left_cam2home), np.asarray(point_home, float))
-    if P[2] <= 0:
+    pixel = project(transform_points(invert_transform(surface.left_cam2home), np.asarray(point_home, float)),
+                    surface.state.zoom)
+    if not np.all(np.isfinite(pixel)):
         return math.nan
-    f_px = focal_length_px(surface.state.zoom)
-    row, col = (int(round(P[i] / P[2] * f_px + PRINCIPAL_POINT[i])) for i in (1, 0))
+    row, col = (int(round(v)) for v in pixel)
     h, w = surface.valid.shape
     r0, r1 = max(row - half_window_px, 0), min(row + half_window_px + 1, h)
     c0, c1 = max(col - half_window_px, 0), min(col + half_window_px + 1, w)
@@ -351,8 +351,7 @@ class _Matches:
     """The distinct matches of the candidates' seeds (the two-step's first), by quantised prior."""
 
     def __init__(self, two_step: LocalSurface, matcher: dict):
-        self.surfaces, self.keys, self.matcher = [two_step], [None], matcher
-        self.keys[0] = self._key(two_step.seeds, two_step)
+        self.surfaces, self.keys, self.matcher = [two_step], [self._key(two_step.seeds, two_step)], matcher
 
     @staticmethod
     def _key(seeds, surface) -> bytes:
@@ -439,6 +438,5 @@ def estimate_jointly(record, two_step: LocalSurface, *, weights: JointWeights | 
 def _with_fixation(surface: LocalSurface, candidate: JointCandidate) -> LocalSurface:
     """The chosen surface carrying the chosen fixation point's depth and pixel, and the pair's frames."""
     P = transform_points(invert_transform(surface.left_cam2home), candidate.fixation_point_home)
-    f_px = focal_length_px(surface.state.zoom)
-    pixel = (float(P[1] / P[2] * f_px + PRINCIPAL_POINT[1]), float(P[0] / P[2] * f_px + PRINCIPAL_POINT[0]))
+    pixel = tuple(float(v) for v in project(P, surface.state.zoom))
     return dataclasses.replace(surface, fixation_depth_m=float(P[2]), fixation_pixel=pixel)
