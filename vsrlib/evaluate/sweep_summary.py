@@ -50,7 +50,8 @@ SWEEP_HINT = "run `make sweep` (python -m vsrlib sweep sweeps/gallery.toml) to m
 MODES = ("paper", "full_grid")
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
-VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence"}
+VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
+                    "continuation": "none"}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
@@ -165,7 +166,8 @@ def _scene_name(scene) -> str:
 
 def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise_sigma=None, fixations=None,
                 quick: bool | None = False, stereo: str | None = "reset", targets: str | None = "geometry",
-                estimation: str | None = "two_step", fusion: str | None = "confidence") -> pd.DataFrame:
+                estimation: str | None = "two_step", fusion: str | None = "confidence",
+                continuation: str | None = "none") -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -191,6 +193,8 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         Its fixation and estimation (default the paper's two steps); None keeps both.
     fusion : {'confidence', 'inverse_variance'} or None
         Its map's fusion (default by confidence); None keeps both.
+    continuation : {'none', 'planes'} or None
+        Its stereo's surface continuation (default none, the paper's); None keeps both.
     """
     rows = table[table["stage"] == stage]
     if quick is not None:
@@ -205,7 +209,7 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         rows = rows[rows["fixations"] == fixations]
     if stage == "reconstruct":
         for name, value in (("stereo", stereo), ("targets", targets), ("estimation", estimation),
-                            ("fusion", fusion)):
+                            ("fusion", fusion), ("continuation", continuation)):
             if value is not None and name in rows.columns:
                 rows = rows[rows[name] == value]
     return rows

@@ -11,7 +11,8 @@ an option helps is measured here against ground truth, never by the observer's f
   the paper's six-fixation coverage);
 * :func:`variant_summary`: the same figures over the seeds of a sweep's table, per scene
   and variant (``stereo`` = reset | verged, ``targets`` = geometry | image, ``estimation``
-  = two_step | joint), with the seeds on which the variant's error was no worse than the
+  = two_step | joint, ``fusion`` = confidence | inverse_variance, ``continuation`` = none |
+  planes), with the seeds on which the variant's error was no worse than the
   reference's and the fixations it needed to reach the reference's final coverage;
 * :func:`coverage_curves`: the median coverage after each fixation, per scene and value.
 
@@ -133,7 +134,7 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
     ----------
     table : pandas.DataFrame
         A sweep's table (tidied or not).
-    parameter : {'stereo', 'targets', 'estimation', 'fusion'}
+    parameter : {'stereo', 'targets', 'estimation', 'fusion', 'continuation'}
         The task parameter that names the variant; the others are at their paper
         values (:data:`vsrlib.evaluate.sweep_summary.VARIANT_DEFAULTS`).
     reference, variant :

@@ -18,7 +18,9 @@ so a row's names are the notebook's ``metrics.json`` names:
   ``targets`` parameter the target criteria: ``geometry`` (the paper's) or ``image`` (also
   the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`);
   its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2); its
-  ``fusion`` parameter how the map fuses a cell's estimates: ``confidence`` or ``inverse_variance``.
+  ``fusion`` parameter how the map fuses a cell's estimates: ``confidence`` or ``inverse_variance``;
+  its ``continuation`` parameter ``none`` (the paper's matching) or ``planes`` (also the
+  continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`).
 * ``ablation`` (notebook 07): every single cue beside the integrated map.
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
@@ -146,7 +148,10 @@ def _reconstruct(task: dict, payload: dict) -> dict:
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
-    stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset"}
+    from vsrlib.observer.estimate.stereo import CONTINUATION_PLANES
+
+    stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset",
+                      "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options,

@@ -33,6 +33,7 @@ from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.observer.cues.matching.result import check_pair
 from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
 from vsrlib.observer.cues.matching.triangulate import disparity_to_points
+from vsrlib.observer.estimate.continuation import grow_matches
 from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_hypotheses, hypothesis_priors,
                                                        match_hypotheses)
 from vsrlib.observer.estimate.seeds import (SeedGrid, frontal_seeds, full_grid_seeds, grid_cell_of, paper_seeds,
@@ -41,7 +42,8 @@ from vsrlib.observer.estimate.verged import (Rectification, drop_unseen_matches,
                                              rectified_cell_disparity, rectified_points, rectify_from_head,
                                              rectify_pair, to_rectified)
 
-__all__ = ["LocalSurface", "MODES", "REFINE_WINDOW_PX", "match_pair", "match_rectified", "reseed",
+__all__ = ["CONTINUATION_PLANES", "LocalSurface", "MODES", "check_continuation", "REFINE_WINDOW_PX", "match_pair",
+           "match_rectified", "reseed",
            "estimate_local_surface"]
 
 
@@ -125,6 +127,22 @@ class LocalSurface:
 
 MODES = ("paper", "full_grid", "frontal", "uniform")
 
+CONTINUATION_PLANES = 8
+"""Planes whose continuation the extension tries when asked (``continuation=CONTINUATION_PLANES``).
+A lab full-grid view at 17.5 mm holds about as many (the wall, the table's top and front,
+bands of the barrel and the box); the table top was the seventh found on the first view,
+and each plane costs one more matching of the pixels near it (0.3 s)."""
+
+
+def check_continuation(continuation) -> int:
+    """The number of continuation planes, checked: an integer 0 .. 16."""
+    if (isinstance(continuation, bool) or not isinstance(continuation, (int, np.integer))
+            or not 0 <= continuation <= 16):
+        raise ValueError(f"continuation must be a number of planes 0..16 (0: none, the paper's), "
+                         f"got {continuation!r}")
+    return int(continuation)
+
+
 REFINE_WINDOW_PX = 9
 """Window (px) of the sub-pixel refinement (:func:`vsrlib.observer.cues.matching.refine.refine_disparity`) that
 step 3 applies to the matcher's output. On the lab scene (a full-grid view at 17.5 mm, the
@@ -183,7 +201,8 @@ def _fixation_and_grids(device, calibration, fixation_point_home, left_cam2home,
 
 
 def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, half_width: int = 6,
-               backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",)):
+               backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",),
+               continuation: int = 0):
     """Seeded matching of a parallel pair: seeds -> prior -> disparity -> points.
 
     Parameters
@@ -206,6 +225,11 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         the default ``("cell",)`` is the paper's: each cell's own seed. With more, the
         matcher runs once per hypothesis and each pixel keeps the candidate of lowest
         local census cost (:func:`vsrlib.observer.estimate.seed_hypotheses.match_hypotheses`).
+    continuation : int
+        Planes of the matched disparity whose continuation is matched along the plane
+        after the seeded matching (an extension, the surface-smoothness criterion:
+        :func:`vsrlib.observer.estimate.continuation.grow_matches`); 0, the default, is
+        the paper's matching alone.
 
     Returns
     -------
@@ -234,6 +258,7 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         raise TypeError(f"seeds must be a SeedGrid, got {type(seeds).__name__}")
     left, right = check_pair(left, right)
     hypotheses = check_hypotheses(hypotheses)
+    continuation = check_continuation(continuation)
     f_px = focal_length_px(zoom_m)
     prior, mask = prior_disparity(seeds, focal_px=f_px, baseline_m=BASELINE_M, image_shape=left.shape)
     options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
@@ -246,6 +271,9 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
             cell_disparity = np.where(seeds.mask, f_px * BASELINE_M / seeds.depth_m, np.nan)
         priors = hypothesis_priors(cell_disparity, seeds.mask, image_shape=left.shape, hypotheses=hypotheses)
         result, _ = match_hypotheses(left, right, priors, half_width=half_width, backend=backend, **options)
+    if continuation:
+        result, _, _ = grow_matches(left, right, result, max_planes=continuation, half_width=half_width,
+                                    backend=backend, **options)
     P_left = disparity_to_points(result.disparity, focal_px=f_px, baseline_m=BASELINE_M,
                                  principal_point=PRINCIPAL_POINT)
     P_home = transform_points(left_cam2home, P_left)
@@ -253,7 +281,8 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
 
 
 def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_width: int = 6,
-                    backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",)):
+                    backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",),
+                    continuation: int = 0):
     """Seeded matching of a rectified verged pair: seeds -> rectified prior -> disparity -> points.
 
     The counterpart of :func:`match_pair` for verged stereo. The seeds are cells of the
@@ -275,8 +304,9 @@ def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_w
     seeds : SeedGrid
         Cells of the left camera's own image; depths along its own optical axis.
     rect : Rectification
-    half_width, backend, matcher_options, hypotheses
-        As in :func:`match_pair`.
+    half_width, backend, matcher_options, hypotheses, continuation
+        As in :func:`match_pair` (the continuation stays inside the pixels both
+        rectified images see).
 
     Returns
     -------
@@ -322,6 +352,9 @@ def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_w
                              "so there is nothing to match")
         result, _ = match_hypotheses(left, right, used, half_width=half_width, mask=allowed, backend=backend,
                                      **options)
+    if continuation:
+        result, _, _ = grow_matches(left, right, result, max_planes=continuation, half_width=half_width,
+                                    mask=rect.valid_left, backend=backend, **options)
     keep = drop_unseen_matches(result.disparity, rect)
     result.disparity = np.where(keep, result.disparity, np.nan).astype(np.float32)
     result.valid = result.valid & keep
@@ -388,7 +421,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                            grid=(10, 10), half_width: int = 6, relative_width: float = 0.05,
                            min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "opencv",
                            matcher_options: dict | None = None, hypotheses=None,
-                           right_grid: bool | None = None, vergence_reset: bool = True) -> LocalSurface:
+                           right_grid: bool | None = None, vergence_reset: bool = True,
+                           continuation: int = 0) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
     The head must be fixated (see :func:`vsrlib.observer.fixate.fixation.fixate`). The vergence is
@@ -437,6 +471,11 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         :data:`vsrlib.observer.estimate.seed_hypotheses.DEFAULT_HYPOTHESES` in the "full_grid" mode (an extension:
         mixed cells at depth edges and steeply slanted surfaces get a window that holds
         the surface), the cell's own seed in the others (the paper's rule).
+    continuation : int
+        Planes of the matched disparity whose continuation is matched along the plane
+        (:func:`match_pair`, an extension: the surface-smoothness criterion); 0, the
+        default, is the paper's matching alone; 8 is what the sweep's continuation
+        rows use (:data:`CONTINUATION_PLANES`).
     right_grid : bool, optional
         Also derive the right image's focus grid. Default: True in the "paper" mode (the
         paper derives both grids, Section 6.3), False otherwise: no seed rule here reads
@@ -484,6 +523,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     hypotheses = check_hypotheses(_default_hypotheses(mode) if hypotheses is None else hypotheses)
     if right_grid is None:
         right_grid = mode == "paper"
+    continuation = check_continuation(continuation)
     if not isinstance(vergence_reset, (bool, np.bool_)):
         raise ValueError(f"vergence_reset must be True (the paper's reset) or False (verged stereo), "
                          f"got {vergence_reset!r}")
@@ -491,7 +531,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         seed_options = {"relative_width": relative_width, "min_confidence": min_confidence,
                         "frontal_depth_m": frontal_depth_m, "uniform_disparity_px": uniform_disparity_px}
         match_options = {"half_width": half_width, "backend": backend, "matcher_options": matcher_options,
-                         "hypotheses": hypotheses}
+                         "hypotheses": hypotheses, "continuation": continuation}
         return _estimate_verged(device, calibration, fixation_point_home=fixation_point_home, mode=mode, grid=grid,
                                 zoom_m=zoom_m, right_grid=right_grid, seed_options=seed_options,
                                 match_options=match_options)
@@ -512,7 +552,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                                             else float(np.nanmedian(seeds.depth_m)))
     prior, result, P_left, P_home = match_pair(left, right, seeds, zoom_m=state.zoom, left_cam2home=left_cam2home,
                                                half_width=half_width, backend=backend,
-                                               matcher_options=matcher_options, hypotheses=hypotheses)
+                                               matcher_options=matcher_options, hypotheses=hypotheses,
+                                               continuation=continuation)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, left_cam2home, state, device.frames_grabbed - frames0,
                         fixation_depth, result, int(half_width), fixation_pixel)
