@@ -11,7 +11,8 @@ from vsrlib.study import cli_reconstruct as cli
 from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
-           "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--step-deg", "--quick", "--no-progress")
+           "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--step-deg", "--quick",
+           "--no-progress")
 
 
 def test_help_documents_every_option(capsys):

@@ -88,6 +88,14 @@ estimation = "joint"
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 1
+continuation = "planes"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -406,11 +414,11 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 11 reconstructions (one verged, one with
-    # image-structure targets, one joint, which the summaries of the paper's loop leave out: lab paper still
-    # has 2 seeds)
-    assert m["rows_read"] == len(raw) == 17 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 11}
+    # every row of the table was read, none failed: 6 focus tasks, 12 reconstructions (one verged, one with
+    # image-structure targets, one joint, one full-grid with surface continuation, which the summaries of the
+    # paper's loop leave out: lab paper and full grid still have 2 seeds each)
+    assert m["rows_read"] == len(raw) == 18 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 12}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -502,6 +510,21 @@ def test_09_future_work(quick_results, quick_sweep):
         mine = m[key]
         assert mine[f"lab.{value}"]["seeds"] == 1 and mine[f"lab.{value}"]["paired_seeds"] == 1
         assert mine[f"lab.{value}"]["coverage"] == pytest.approx(float(lab[lab[column] == value]["coverage"].iloc[0]))
+    # surface continuation against the full grid's matching alone, on the full-grid rows
+    full = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False)
+               & (raw["mode"] == "full_grid")]
+    mine = m["sweep_continuation"]
+    assert mine["lab.planes"]["seeds"] == 1 and mine["lab.planes"]["paired_seeds"] == 1
+    assert mine["lab.none"]["seeds"] == 2
+    grown = full[full["continuation"] == "planes"]
+    assert mine["lab.planes"]["coverage"] == pytest.approx(float(grown["coverage"].iloc[0]))
+    # against truth, one fixation: the continuation maps more of the field within 1 % than the matching alone
+    # on the same seed, and as accurately (measured on seed 0: coverage 0.178 -> 0.201, error 6.1e-4 -> 4.8e-4,
+    # gross 0 -> 2.5e-4, the same 102 frames)
+    alone = full[(full["continuation"] != "planes") & (full["seed"] == 0)]
+    assert float(grown["coverage"].iloc[0]) > float(alone["coverage"].iloc[0])
+    assert float(grown["field_mean_abs_rel_error"].iloc[0]) <= 1.5e-3
+    assert float(grown["field_gross_error_fraction"].iloc[0]) <= 1e-3
     # the report's future-work section shows each item with the figures of this run
     report = (quick_results / "README.md").read_text().split("## The paper's future work")[1].split("## Notebooks")[0]
     for item in CONFIG.future_work:

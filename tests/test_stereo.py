@@ -235,3 +235,37 @@ def test_fit_circle_by_hand():
     plain = evaluate_stereo.fit_circle(x, z, robust_scale_m=None)["radius_m"]
     assert robust == pytest.approx(0.2, rel=0.02)
     assert abs(robust - 0.2) < 0.25 * abs(plain - 0.2)
+
+
+def test_surface_continuation_maps_the_grazing_table_top(lab_scene, calibration):
+    """The continuation of the planes the full grid matched, matched along each plane (an extension,
+    Section 4.1.2 criterion 4), against the matching alone on the same view of the lab, with truth."""
+    from vsrlib.observer.estimate.merge_filter import reliable_stereo_points
+
+    figures = {}
+    for planes in (0, stereo.CONTINUATION_PLANES):
+        world = VirtualHead(lab_scene, seed=0)
+        ls = stereo.estimate_local_surface(world.device, calibration, mode="full_grid", continuation=planes)
+        truth = evaluate_stereo.surface_truth(ls, world)
+        keep, _ = reliable_stereo_points(ls)
+        rel = np.abs(ls.disparity - truth["disparity"]) / truth["disparity"]
+        table = truth["object_id"] == truth["object_names"].index("table")
+        good = keep & (rel <= 0.01)
+        figures[planes] = {"frames": ls.frames, "good": good.sum(), "table_good": (good & table).sum(),
+                           "error": float(np.mean(rel[keep])), "gross": float(np.mean(rel[keep] > 0.05))}
+    alone, grown = figures[0], figures[stereo.CONTINUATION_PLANES]
+    # measured: pixels kept within 1 % 125 880 -> 146 848, on the table 15 322 -> 26 818, mean error of the
+    # kept pixels 9.5e-4 -> 4.8e-4 (matched along a plane, a plane's points sit at one whole disparity: no
+    # pixel locking), gross 3.8e-4 -> 7e-6; no frame added
+    assert grown["frames"] == alone["frames"]
+    assert grown["good"] > 1.08 * alone["good"]
+    assert grown["table_good"] > 1.4 * alone["table_good"]
+    assert grown["error"] <= 0.75 * alone["error"]
+    assert grown["gross"] <= 1e-4
+
+
+def test_continuation_is_checked(lab_world, calibration):
+    with pytest.raises(ValueError, match=r"continuation must be a number of planes 0\.\.16"):
+        stereo.estimate_local_surface(lab_world.device, calibration, mode="full_grid", continuation=True)
+    with pytest.raises(ValueError, match=r"continuation must be a number of planes 0\.\.16"):
+        stereo.estimate_local_surface(lab_world.device, calibration, mode="full_grid", continuation=17)

@@ -78,6 +78,7 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "reconstruct"\ntargets = "texture"\n', r"targets must be one of \['geometry', 'image'\]"),
     ('[[grid]]\nstage = "reconstruct"\nestimation = 1\n', r"estimation must be one of \['two_step', 'joint'\]"),
     ('[[grid]]\nstage = "reconstruct"\nfusion = "mean"\n', r"fusion must be one of \['confidence', 'inverse_variance'\]"),
+    ('[[grid]]\nstage = "reconstruct"\ncontinuation = "spline"\n', r"continuation must be one of \['none', 'planes'\]"),
     ('[[grid]\nstage = "focus"\n', r"not valid TOML"),
     ('', r"needs at least one \[\[grid\]\] block"),
 ])
@@ -111,7 +112,8 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS
     from vsrlib.study.sweep_config import LATER_PARAMETERS
     assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS}
-    for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance")):
+    for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance"),
+                        ("continuation", "planes")):
         paper = STAGE_PARAMETERS["reconstruct"][name]
         two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))
         assert two.task_ids[1] == plain.task_ids[0] and two.task_ids[0] not in plain.task_ids

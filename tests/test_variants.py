@@ -147,7 +147,7 @@ def test_future_work_section_shows_paper_then_variant(tmp_path):
     text = "\n".join(rep._future_work_section(config, metrics))
     assert "coverage 25.0% → 20.0%" in text and "not reached in 6 fixations" in text
     assert "lab: coverage 30.0% → 10.0%, error — → — (20 seeds)" in text
-    assert ("corridor: coverage 40.0% → 50.0%, error — → — (19 seeds; the paper's coverage reached on 12 of 19, "
+    assert ("corridor: coverage 40.0% → 50.0%, error — → — (19 seeds; the reference's coverage reached on 12 of 19, "
             "median fixation 4.5)") in text
-    assert "clutter: coverage 10.0% → 20.0%, error — → — (20 seeds; the paper's coverage reached on 18 of 20" in text
+    assert "clutter: coverage 10.0% → 20.0%, error — → — (20 seeds; the reference's coverage reached on 18 of 20" in text
     assert "not measured (run the notebook)" in "\n".join(rep._future_work_section(config, {"n": None}))

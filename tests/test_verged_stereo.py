@@ -265,3 +265,23 @@ def test_verged_frontal_mode_grabs_one_pair_and_keeps_the_vergence(lab_world):
     # no fixation point: both lenses at the seeds' depth
     assert ls.state.focus_left == ls.state.focus_right == round(float(cal.at(ZOOM).step_for(2.9)))
     assert ls.valid.any() and not ls.valid[~ls.rectification.valid_left].any()
+
+
+def test_surface_continuation_on_the_verged_pair(lab_scene):
+    """The continuation of the matched planes (vsrlib.observer.estimate.continuation) on the rectified verged
+    pair of the lab's first fixation, full grid, against the matching alone; real pixels only."""
+    cal = LensCalibration.load(CALIBRATION)
+    kept = {}
+    for planes in (0, stereo.CONTINUATION_PLANES):
+        world = VirtualHead(lab_scene, seed=0)
+        world.device.set_state(FIXATED)
+        ls = stereo.estimate_local_surface(world.device, cal, mode="full_grid", vergence_reset=False,
+                                           continuation=planes)
+        truth = evaluate_stereo.surface_truth(ls, world)
+        keep, _ = reliable_stereo_points(ls)
+        rel = np.abs(ls.P_left[..., 2][keep] - truth["depth"][keep]) / truth["depth"][keep]
+        kept[planes] = (keep.mean(), rel.mean(), np.mean(rel > 0.05))
+        assert not ls.valid[~ls.rectification.valid_left].any()
+    (share0, err0, _), (share, err, gross) = kept[0], kept[stereo.CONTINUATION_PLANES]
+    # measured: kept share of the image 0.484 -> 0.533, mean error 7.1e-4 -> 5.8e-4, no gross error
+    assert share > 1.05 * share0 and err <= err0 and gross <= 1e-3

@@ -1000,7 +1000,8 @@ def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationSte
     Pi (and P0 at the ``first`` successful fixation).
     """
     options = settings.stereo_options
-    matcher = {k: options[k] for k in ("half_width", "backend", "matcher_options", "hypotheses") if k in options}
+    matcher = {k: options[k] for k in ("half_width", "backend", "matcher_options", "hypotheses", "continuation")
+               if k in options}
     step.joint = estimate_jointly(step.record, surface, weights=settings.joint_weights,
                                   relative_width=options.get("relative_width", 0.05),
                                   min_confidence=options.get("min_confidence", 0.2), matcher=matcher)

@@ -223,6 +223,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--fusion", choices=FUSIONS, default="confidence",
                    help="how the map fuses the estimates of a cell: by the merge filter's confidence (default) "
                         "or by inverse variance, each stereo point carrying its range's standard deviation")
+    p.add_argument("--continuation", action="store_true",
+                   help="also match the continuation of the planes the seeded matching found, along each plane, "
+                        "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
+                        "no frame is added)")
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
@@ -321,6 +325,7 @@ def run(args) -> int:
     scene_path, scene, out, weights, calibration, calibration_source = checked
 
     from vsrlib.evaluate.fixation import calibrate_for_fixation
+    from vsrlib.observer.estimate.stereo import CONTINUATION_PLANES
     from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.world.render import VirtualHead
 
@@ -329,7 +334,9 @@ def run(args) -> int:
     world = VirtualHead(scene, seed=args.seed)
     selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
-                      selection=selection, stereo_options={"vergence_reset": not args.verged},
+                      selection=selection,
+                      stereo_options={"vergence_reset": not args.verged,
+                                      "continuation": CONTINUATION_PLANES if args.continuation else 0},
                       estimation="joint" if args.joint else "two_step", fusion=args.fusion,
                       progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)

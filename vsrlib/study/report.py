@@ -472,7 +472,7 @@ def _future_sweep_cell(m: dict | None, key: str) -> str:
                 f"{_figure_text(var.get('field_mean_abs_rel_error'), 'pct3')} ({var.get('seeds', 0)} seeds")
         if var.get("reached_reference") is not None:
             reach = var.get("fixations_to_reference")
-            text += (f"; the paper's coverage reached on {var['reached_reference']} of {var.get('paired_seeds', 0)}"
+            text += (f"; the reference's coverage reached on {var['reached_reference']} of {var.get('paired_seeds', 0)}"
                      + (f", median fixation {reach:g}" if isinstance(reach, (int, float)) and math.isfinite(reach)
                         else ""))
         parts.append(text + ")")
@@ -486,7 +486,8 @@ def _future_work_section(config: Config, metrics: dict) -> list:
     lines = ["## The paper's future work", "",
              "Each item the paper left for later, what this reproduction built, and what it measured: on the same "
              "scan as the paper's loop (paper → extension, against ground truth), and on the sweep's seeds of every "
-             "gallery scene (median, the paper's pair → the extension).", "",
+             "gallery scene (median, the reference → the extension; the reference is the paper's version, or for an "
+             "extension of the full-grid mode that mode without it).", "",
              "| Section | The paper | Built | On the same scan | On the sweep |", "|---|---|---|---|---|"]
     for item in config.future_work:
         m = metrics.get(item.notebook)

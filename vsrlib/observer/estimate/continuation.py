@@ -5,13 +5,14 @@ An extension of step 3 (Section 5) by the paper's surface-smoothness criterion (
 known to extend, its continuation is likely. The surfaces known here are the planes of
 the disparity stereo itself matched on the pair (the disparity of a plane is linear in
 the image of a parallel pair, ``d = a col + b row + c``), found by RANSAC and refitted by
-least squares (:func:`dominant_planes`). Each plane's continuation over the unmatched
-pixels near its inliers is matched *along the plane* (:func:`match_along_plane`): the
-right image is resampled so that the plane's disparity becomes one constant, and the
-seeded matcher searches its usual narrow window about that constant, with all its
-rejection tests, on the same pair (no frame is grabbed). The hypothesis is confirmed
-where stereo finds a match and rejected, leaving the pixel empty, where it does not;
-nothing is filled in, every new disparity is a measured match.
+least squares (:func:`dominant_planes`). Each plane's continuation over the pixels near
+its inliers is matched *along the plane* (:func:`match_along_plane`): the right image is
+resampled so that the plane's disparity becomes one constant, and the seeded matcher
+searches its usual narrow window about that constant, with all its rejection tests, on
+the same pair (no frame is grabbed). The hypothesis is confirmed where stereo finds a
+match and rejected where it does not (an empty pixel stays empty, a matched one keeps its
+first match); nothing is filled in, every new disparity is a measured match
+(:func:`grow_matches` says which measurement a pixel keeps).
 
 Matching along the plane is what a surface seen nearly edge on needs (the table top,
 whose disparity changes by about a pixel per row): a square window on the unwarped pair
@@ -191,8 +192,9 @@ def match_along_plane(left, right, plane: Plane, mask, *, half_width: int = 6, b
     -------
     result : MatchResult
         Disparities of the original pair (NaN where invalid); ``searched_*`` and
-        ``computed_*`` in the original pair's disparities; every pixel invalid when no
-        pixel of ``mask`` can be matched.
+        ``computed_*`` carried to the original pair's disparities by the plane's rounded
+        disparity (to within ``|a| half_width`` px); every pixel invalid when no pixel of
+        ``mask`` can be matched.
     cost : (H, W) float ndarray
         Census cost of the matches on the resampled pair, averaged over a box
         (:func:`vsrlib.observer.estimate.seed_hypotheses.local_census_cost`); inf where invalid.

@@ -363,7 +363,8 @@ def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_w
 
 
 def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | None = None,
-           backend: str | None = None, matcher_options: dict | None = None, hypotheses=None) -> LocalSurface:
+           backend: str | None = None, matcher_options: dict | None = None, hypotheses=None,
+           continuation: int = 0) -> LocalSurface:
     """The same stereo pair matched again with other seeds (no frames grabbed).
 
     This is the comparison of Figure 11: the pair of Figure 7 given a frontal
@@ -384,6 +385,8 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
     hypotheses : sequence of str, optional
         Initial estimates per pixel (see :func:`match_pair`); default as in
         :func:`estimate_local_surface` for the seeds' mode.
+    continuation : int
+        Planes continued after the matching (see :func:`match_pair`); 0 none.
 
     Returns
     -------
@@ -405,11 +408,11 @@ def reseed(local_surface: LocalSurface, seeds: SeedGrid, *, half_width: int | No
         prior, result, P_left, P_home = match_pair(
             local_surface.left, local_surface.right, seeds, zoom_m=local_surface.state.zoom,
             left_cam2home=local_surface.left_cam2home, half_width=half_width, backend=backend,
-            matcher_options=matcher_options, hypotheses=hypotheses)
+            matcher_options=matcher_options, hypotheses=hypotheses, continuation=continuation)
     else:
         prior, result, P_left, P_home = match_rectified(
             local_surface.left, local_surface.right, seeds, rect, half_width=half_width, backend=backend,
-            matcher_options=matcher_options, hypotheses=hypotheses)
+            matcher_options=matcher_options, hypotheses=hypotheses, continuation=continuation)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, local_surface.grid_left,
                         local_surface.grid_right, local_surface.fixation_cell, local_surface.left,
                         local_surface.right, local_surface.left_cam2home, local_surface.state, 0,
