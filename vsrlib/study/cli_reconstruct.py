@@ -325,7 +325,7 @@ def run(args) -> int:
     scene_path, scene, out, weights, calibration, calibration_source = checked
 
     from vsrlib.evaluate.fixation import calibrate_for_fixation
-    from vsrlib.observer.estimate.stereo import CONTINUATION_PLANES
+    from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
     from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.world.render import VirtualHead
 

@@ -148,7 +148,7 @@ def _reconstruct(task: dict, payload: dict) -> dict:
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
-    from vsrlib.observer.estimate.stereo import CONTINUATION_PLANES
+    from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
 
     stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset",
                       "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}

@@ -38,7 +38,15 @@ from vsrlib.observer.cues.matching.result import MatchResult
 from vsrlib.observer.cues.matching.seeded import match_seeded
 from vsrlib.observer.estimate.seed_hypotheses import local_census_cost
 
-__all__ = ["Plane", "dominant_planes", "plane_disparity", "match_along_plane", "grow_matches"]
+__all__ = ["CONTINUATION_PLANES", "Plane", "dominant_planes", "plane_disparity", "match_along_plane",
+           "grow_matches"]
+
+CONTINUATION_PLANES = 8
+"""Planes whose continuation is tried (``estimate_local_surface(continuation=CONTINUATION_PLANES)``,
+the sweep's ``continuation = "planes"``). A lab full-grid view at 17.5 mm holds about as
+many (the wall, the table's top and front, bands of the barrel and the box); the table
+top was the seventh found on the first view, and each plane costs one more matching of
+the pixels near it (0.3 to 0.5 s)."""
 
 _RANSAC_SAMPLES = 20000
 _RANSAC_ITERATIONS = 256
@@ -94,7 +102,7 @@ def _ransac(cols, rows, d, rng, tolerance_px):
     return coef[np.argmax((residual <= tolerance_px).sum(axis=1))]
 
 
-def dominant_planes(disparity, valid, *, max_planes: int = 4, min_share: float = 0.01,
+def dominant_planes(disparity, valid, *, max_planes: int = CONTINUATION_PLANES, min_share: float = 0.01,
                     tolerance_px: float = 0.5, seed: int = 0) -> tuple[list, np.ndarray]:
     """The planes that most matched pixels lie on, one after another (sequential RANSAC).
 
@@ -231,8 +239,8 @@ def match_along_plane(left, right, plane: Plane, mask, *, half_width: int = 6, b
     return r, np.where(r.valid, cost, np.inf)
 
 
-def grow_matches(left, right, result: MatchResult, *, max_planes: int = 8, reach_px: int = 48,
-                 half_width: int = 6, mask=None, backend: str = "opencv", box: int = 9,
+def grow_matches(left, right, result: MatchResult, *, max_planes: int = CONTINUATION_PLANES,
+                 reach_px: int = 48, half_width: int = 6, mask=None, backend: str = "opencv", box: int = 9,
                  on_plane_px: float = 0.5, plane_options: dict | None = None,
                  **matcher_options) -> tuple[MatchResult, np.ndarray, list]:
     """Match the continuation of ``result``'s dominant planes along each plane, near its inliers.

@@ -33,7 +33,7 @@ from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.observer.cues.matching.result import check_pair
 from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
 from vsrlib.observer.cues.matching.triangulate import disparity_to_points
-from vsrlib.observer.estimate.continuation import grow_matches
+from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES, grow_matches
 from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_hypotheses, hypothesis_priors,
                                                        match_hypotheses)
 from vsrlib.observer.estimate.seeds import (SeedGrid, frontal_seeds, full_grid_seeds, grid_cell_of, paper_seeds,
@@ -126,13 +126,6 @@ class LocalSurface:
 
 
 MODES = ("paper", "full_grid", "frontal", "uniform")
-
-CONTINUATION_PLANES = 8
-"""Planes whose continuation the extension tries when asked (``continuation=CONTINUATION_PLANES``).
-A lab full-grid view at 17.5 mm holds about as many (the wall, the table's top and front,
-bands of the barrel and the box); the table top was the seventh found on the first view,
-and each plane costs one more matching of the pixels near it (0.3 s)."""
-
 
 def check_continuation(continuation) -> int:
     """The number of continuation planes, checked: an integer 0 .. 16."""
@@ -478,7 +471,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         Planes of the matched disparity whose continuation is matched along the plane
         (:func:`match_pair`, an extension: the surface-smoothness criterion); 0, the
         default, is the paper's matching alone; 8 is what the sweep's continuation
-        rows use (:data:`CONTINUATION_PLANES`).
+        rows use
+        (:data:`vsrlib.observer.estimate.continuation.CONTINUATION_PLANES`).
     right_grid : bool, optional
         Also derive the right image's focus grid. Default: True in the "paper" mode (the
         paper derives both grids, Section 6.3), False otherwise: no seed rule here reads
