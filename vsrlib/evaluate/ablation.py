@@ -39,8 +39,9 @@ from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, check_field
 from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.evaluate.mapping import coverage, depth_errors, map_errors
 
-__all__ = ["ABLATION_COLUMNS", "PAIRED_COLUMNS", "ACCURACY_CODES", "ablation_table", "accuracy_grid",
-           "paired_errors", "ablation_verdict", "ablation_metrics", "ablation_summary", "run_ablation"]
+__all__ = ["ABLATION_COLUMNS", "PAIRED_COLUMNS", "ACCURACY_CODES", "MIN_SHARED_CELLS", "ablation_table",
+           "accuracy_grid", "paired_errors", "ablation_verdict", "shared_cell_verdict", "ablation_claim",
+           "ablation_metrics", "ablation_summary", "run_ablation"]
 
 ABLATION_COLUMNS = ("method", "cue", "coverage", "mean_abs_rel_error", "median_abs_rel_error",
                     "gross_error_fraction", "frames", "seconds", "points", "cells", "patches", "description")
@@ -49,6 +50,10 @@ ABLATION_COLUMNS = ("method", "cue", "coverage", "mean_abs_rel_error", "median_a
 PAIRED_COLUMNS = ("method", "reference", "common_cells", "mean_abs_rel_error", "reference_mean_abs_rel_error",
                   "gross_error_fraction", "reference_gross_error_fraction")
 """Columns of :func:`paired_errors`."""
+
+MIN_SHARED_CELLS = 1000
+"""Cells a single cue must share with the integrated map for their errors to be compared
+(:func:`shared_cell_verdict`): fewer (vergence's one point per fixation) say nothing."""
 
 ACCURACY_CODES = {0: "no estimate", 1: "within 1 %", 2: "1 to 5 %", 3: "over 5 % (gross)"}
 """Codes of :func:`accuracy_grid`."""
@@ -250,6 +255,95 @@ def ablation_verdict(table: pd.DataFrame, *, integrated: str = "integrated") -> 
             "integrated_beats_every_single_cue_on_error": not on_error,
             "not_beaten_on_coverage": on_coverage, "not_beaten_on_error": on_error,
             "single_cue_methods": singles}
+
+
+def shared_cell_verdict(paired: pd.DataFrame, *, min_shared_cells: int = MIN_SHARED_CELLS) -> dict:
+    """Is the integrated map no worse than each single cue on the cells they both mapped?
+
+    A fused map should be no worse than its best input where both measured. Each single
+    cue that shares at least ``min_shared_cells`` cells of the field with the reference
+    map (the rows of :func:`paired_errors`) is compared there: the reference's mean
+    absolute relative error must be at most the cue's.
+
+    Parameters
+    ----------
+    paired : pandas.DataFrame
+        From :func:`paired_errors` (one reference).
+    min_shared_cells : int
+        Fewest shared cells for a comparison (:data:`MIN_SHARED_CELLS`).
+
+    Returns
+    -------
+    dict
+        ``no_worse_on_shared_cells`` (bool; True when no cue was compared),
+        ``worse_on_shared_cells`` (the cues whose error is lower there),
+        ``compared_on_shared_cells`` (the cues with enough shared cells).
+    """
+    if not isinstance(paired, pd.DataFrame) or not set(PAIRED_COLUMNS) <= set(paired.columns):
+        raise TypeError(f"paired must be the DataFrame of paired_errors (columns {', '.join(PAIRED_COLUMNS)})")
+    if isinstance(min_shared_cells, bool) or not isinstance(min_shared_cells, (int, np.integer)) \
+            or min_shared_cells < 1:
+        raise ValueError(f"min_shared_cells must be a positive integer, got {min_shared_cells!r}")
+    compared, worse = [], []
+    for row in paired.itertuples():
+        if row.method not in SINGLE_CUE_METHODS or row.common_cells < min_shared_cells:
+            continue
+        compared.append(row.method)
+        if not row.reference_mean_abs_rel_error <= row.mean_abs_rel_error:   # NaN: not shown no worse
+            worse.append(row.method)
+    return {"no_worse_on_shared_cells": not worse, "worse_on_shared_cells": worse,
+            "compared_on_shared_cells": compared}
+
+
+def ablation_claim(table: pd.DataFrame, paired: pd.DataFrame, *, integrated: str = "integrated",
+                   min_shared_cells: int = MIN_SHARED_CELLS) -> dict:
+    """The abstract's claim for one integrated map, as one flat-able record.
+
+    The claim holds when the map covers more of the field within 1 % than every single
+    cue (:func:`ablation_verdict`) and, on the cells it shares with each cue (at least
+    ``min_shared_cells``), its mean error is no worse (:func:`shared_cell_verdict`).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        From :func:`ablation_table`.
+    paired : pandas.DataFrame
+        From :func:`paired_errors` with ``reference=integrated``.
+    integrated : str
+        'integrated' (paper mode) or 'integrated_full_grid'.
+    min_shared_cells : int
+
+    Returns
+    -------
+    dict
+        ``claim_holds``, ``beats_every_single_cue_on_coverage``, ``not_beaten_on_coverage``,
+        ``beats_every_single_cue_on_error`` (each over its own cells), ``not_beaten_on_error``,
+        ``best_single_cue`` and ``best_single_cue_coverage`` (the single cue of highest
+        coverage), the keys of :func:`shared_cell_verdict`, and ``shared``: per single cue
+        ``{common_cells, mean_abs_rel_error, integrated_mean_abs_rel_error}``.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, the abstract and Section 7.
+    """
+    references = set(paired["reference"]) if isinstance(paired, pd.DataFrame) and "reference" in paired else set()
+    if references - {integrated}:
+        raise ValueError(f"paired was computed against {sorted(references)}, not {integrated!r}")
+    verdict = ablation_verdict(table, integrated=integrated)
+    shared = shared_cell_verdict(paired, min_shared_cells=min_shared_cells)
+    singles = table[table["method"].isin(SINGLE_CUE_METHODS)].set_index("method")["coverage"]
+    best = str(singles.idxmax())
+    return {"claim_holds": verdict["integrated_beats_every_single_cue_on_coverage"]
+            and shared["no_worse_on_shared_cells"],
+            "beats_every_single_cue_on_coverage": verdict["integrated_beats_every_single_cue_on_coverage"],
+            "not_beaten_on_coverage": verdict["not_beaten_on_coverage"],
+            "beats_every_single_cue_on_error": verdict["integrated_beats_every_single_cue_on_error"],
+            "not_beaten_on_error": verdict["not_beaten_on_error"],
+            "best_single_cue": best, "best_single_cue_coverage": float(singles[best]), **shared,
+            "shared": {row.method: {"common_cells": int(row.common_cells),
+                                    "mean_abs_rel_error": float(row.mean_abs_rel_error),
+                                    "integrated_mean_abs_rel_error": float(row.reference_mean_abs_rel_error)}
+                       for row in paired.itertuples() if row.method in SINGLE_CUE_METHODS}}
 
 
 def ablation_metrics(table: pd.DataFrame) -> dict:

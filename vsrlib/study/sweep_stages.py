@@ -21,7 +21,8 @@ so a row's names are the notebook's ``metrics.json`` names:
   ``fusion`` parameter how the map fuses a cell's estimates: ``confidence`` or ``inverse_variance``;
   its ``continuation`` parameter ``none`` (the paper's matching) or ``planes`` (also the
   continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`).
-* ``ablation`` (notebook 07): every single cue beside the integrated map.
+* ``ablation`` (notebook 07): every single cue beside both integrated maps (paper and
+  full-grid mode), and the abstract's claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`).
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
 does not stop a sweep. No timings are in a row (they go to the sweep's timings file), so
@@ -166,12 +167,20 @@ def _reconstruct(task: dict, payload: dict) -> dict:
 
 
 def _ablation(task: dict, payload: dict) -> dict:
-    from vsrlib.evaluate.ablation import ablation_metrics, ablation_verdict, run_ablation
+    from vsrlib.evaluate.ablation import ablation_claim, ablation_metrics, paired_errors, run_ablation
+    from vsrlib.observer.ablation import METHODS
 
     scene, _, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
-    table = run_ablation(scene, calibration, seed=task["seed"], noise_sigma=task["noise_sigma"], fixations=fixations)
-    return {"ablation": ablation_metrics(table), **ablation_verdict(table)}
+    # every method, the full-grid map too: the claim is checked for both integrated maps
+    table, abl = run_ablation(scene, calibration, seed=task["seed"], noise_sigma=task["noise_sigma"],
+                              fixations=fixations, methods=METHODS, return_ablation=True)
+    row = {"ablation": ablation_metrics(table), "fixations_run": abl.reconstruction.n_fixations,
+           "fixations_run_full_grid": abl.reconstruction_full_grid.n_fixations, "scan_steps": len(abl.scan)}
+    for integrated in ("integrated", "integrated_full_grid"):
+        row[integrated] = ablation_claim(table, paired_errors(abl, scene, reference=integrated),
+                                         integrated=integrated)
+    return row
 
 
 _STAGES = {"focus": _focus, "fixation": _fixation, "reconstruct": _reconstruct, "ablation": _ablation}
