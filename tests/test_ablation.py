@@ -196,3 +196,53 @@ def test_bad_input_is_refused_with_a_clear_message(lab_scene, calibration):
         ea.run_ablation("scenes/lab.toml", calibration)
     with pytest.raises(ValueError, match="has no 'integrated' row"):
         ea.ablation_verdict(_table([("focus_only", "focus", 0.3, 0.03, 0.2, 55)]))
+
+
+def _paired(reference, rows):
+    """A paired_errors frame: (method, common cells, cue's mean error, reference's mean error)."""
+    return pd.DataFrame([{"method": m, "reference": reference, "common_cells": n, "mean_abs_rel_error": e,
+                          "reference_mean_abs_rel_error": r, "gross_error_fraction": 0.0,
+                          "reference_gross_error_fraction": 0.0} for m, n, e, r in rows],
+                        columns=list(ea.PAIRED_COLUMNS))
+
+
+def test_shared_cell_verdict_compares_only_cues_with_enough_shared_cells():
+    paired = _paired("integrated", [("focus_only", 30000, 0.014, 0.0005),
+                                    ("vergence_only", 2, 0.0001, 0.0002),       # too few cells to say anything
+                                    ("stereo_frontal", 0, math.nan, math.nan),
+                                    ("stereo_uniform", 5418, 0.00027, 0.00045),  # the measured lab case
+                                    ("integrated_full_grid", 33000, 0.0004, 0.0005)])  # not a single cue
+    v = ea.shared_cell_verdict(paired)
+    assert v == {"no_worse_on_shared_cells": False, "worse_on_shared_cells": ["stereo_uniform"],
+                 "compared_on_shared_cells": ["focus_only", "stereo_uniform"]}
+    # equal errors are no worse; with the bar at 6000 cells the uniform stereo is not compared
+    paired.loc[paired.method == "stereo_uniform", "reference_mean_abs_rel_error"] = 0.00027
+    assert ea.shared_cell_verdict(paired)["no_worse_on_shared_cells"] is True
+    assert ea.shared_cell_verdict(_paired("integrated", [("stereo_uniform", 5418, 0.0002, 0.0009)]),
+                                  min_shared_cells=6000)["compared_on_shared_cells"] == []
+    with pytest.raises(ValueError, match="min_shared_cells must be a positive integer"):
+        ea.shared_cell_verdict(paired, min_shared_cells=0)
+    with pytest.raises(TypeError, match="paired must be the DataFrame of paired_errors"):
+        ea.shared_cell_verdict(_table([("focus_only", "focus", 0.3, 0.03, 0.2, 55)]))
+
+
+def test_the_claim_needs_both_coverage_and_no_worse_shared_errors():
+    table = _table([("focus_only_fine", "focus", 0.52, 0.0145, 0.045, 66),
+                    ("stereo_uniform", "stereo", 0.057, 0.001, 0.0025, 12),
+                    ("integrated_full_grid", "integrated", 0.80, 0.0006, 0.0001, 502)])
+    paired = _paired("integrated_full_grid", [("focus_only_fine", 63000, 0.0076, 0.00056),
+                                              ("stereo_uniform", 6403, 0.00025, 0.00035)])
+    claim = ea.ablation_claim(table, paired, integrated="integrated_full_grid")
+    assert claim["beats_every_single_cue_on_coverage"] is True
+    assert claim["no_worse_on_shared_cells"] is False and claim["claim_holds"] is False
+    assert claim["best_single_cue"] == "focus_only_fine" and claim["best_single_cue_coverage"] == 0.52
+    assert claim["shared"]["stereo_uniform"] == {"common_cells": 6403, "mean_abs_rel_error": 0.00025,
+                                                 "integrated_mean_abs_rel_error": 0.00035}
+    paired.loc[paired.method == "stereo_uniform", "reference_mean_abs_rel_error"] = 0.0002
+    assert ea.ablation_claim(table, paired, integrated="integrated_full_grid")["claim_holds"] is True
+    lower = table.copy()
+    lower.loc[lower.method == "integrated_full_grid", "coverage"] = 0.5
+    claim = ea.ablation_claim(lower, paired, integrated="integrated_full_grid")
+    assert claim["claim_holds"] is False and claim["not_beaten_on_coverage"] == ["focus_only_fine"]
+    with pytest.raises(ValueError, match=r"paired was computed against \['integrated_full_grid'\], not 'integrated'"):
+        ea.ablation_claim(table, paired, integrated="integrated")

@@ -35,6 +35,8 @@ CONFIG = rp.load_config(rp.DEFAULT_CONFIG)
 # Motorcycle comparison with a prior from the pair itself (no oracle).
 MAY_NOT_HOLD = {("07_integration_ablation", "integrated_beats_every_single_cue_on_coverage"),
                 ("07_integration_ablation", "integrated_beats_every_single_cue_on_error"),
+                ("07_integration_ablation", "integrated_claim_holds"),
+                ("07_integration_ablation", "integrated_full_grid_claim_holds"),
                 ("05_six_fixation_map", "full_grid_coverage"),
                 ("04_focus_grid_stereo", "motorcycle_margin_pair_prior")}
 
@@ -100,6 +102,12 @@ scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
 fixations = 1
+
+[[grid]]
+stage = "ablation"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+fixations = 1
 """
 
 
@@ -114,9 +122,10 @@ def _lab_without_barrel(folder):
 
 @pytest.fixture(scope="module")
 def quick_sweep(tmp_path_factory):
-    """A small real sweep (about 100 s serial) for notebooks 08 and 09: quick focus tasks at noise 0, 1 and 2,
+    """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
-    image-structure targets and the joint criterion) and of the lab without its barrel."""
+    image-structure targets and the joint criterion) and of the lab without its barrel, and a one-fixation
+    ablation of the lab."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -363,7 +372,9 @@ def test_06_frontal_failure(quick_results):
 
 # ------------------------------------------------------- 07 integration ablation
 @pytest.mark.notebooks
-def test_07_integration_ablation(quick_results):
+def test_07_integration_ablation(quick_results, quick_sweep):
+    import pandas as pd
+    from vsrlib.evaluate.ablation import MIN_SHARED_CELLS
     from vsrlib.observer.ablation import SINGLE_CUE_METHODS
     from vsrlib.common.optics import focal_length_px
     from vsrlib.observer.map.field import directions_from_angles
@@ -405,6 +416,32 @@ def test_07_integration_ablation(quick_results):
     assert m["single_cues_not_beaten_on_coverage"] == not_beaten
     assert m["integrated_beats_every_single_cue_on_coverage"] is (not not_beaten)
     assert m["integrated_beats_every_single_cue_on_error"] is (not m["single_cues_not_beaten_on_error"])
+    # the whole claim: coverage above every single cue, and no worse where they both mapped; the paper
+    # map's list of cues it is worse than is the paired errors' (recomputed from the CSV)
+    paired = pd.read_csv(quick_results / "07_integration_ablation" / "paired_errors.csv")
+    assert m["integrated_worse_on_shared_cells"] == [
+        r.method for r in paired.itertuples() if r.method in SINGLE_CUE_METHODS and r.common_cells >= MIN_SHARED_CELLS
+        and not r.reference_mean_abs_rel_error <= r.mean_abs_rel_error]
+    for name, beats in (("integrated", m["integrated_beats_every_single_cue_on_coverage"]),
+                        ("integrated_full_grid", m["integrated_full_grid_beats_every_single_cue_on_coverage"])):
+        assert set(m[f"{name}_worse_on_shared_cells"]) <= set(SINGLE_CUE_METHODS)
+        assert m[f"{name}_claim_holds"] is (beats and not m[f"{name}_worse_on_shared_cells"])
+    # on every scene of the sweep: here the quick sweep's one lab ablation (one fixation), read back
+    raw = pd.read_csv(quick_sweep)
+    row = raw[raw["stage"] == "ablation"].iloc[0]
+    gallery = m["gallery"]["lab"]
+    for name in ("integrated", "integrated_full_grid"):
+        assert gallery[name]["seeds"] == 1
+        assert gallery[name]["claim_holds"] == int(bool(row[f"{name}.claim_holds"]))
+        assert gallery[name]["coverage_median"] == pytest.approx(row[f"ablation.{name}.coverage"], rel=1e-9)
+    # scored against truth by the sweep's stage: one fixation's full grid maps more than the paper's
+    # rectangle (measured 0.178 against 0.039), and on the cells they share a focus grid's error is
+    # many times the map's (measured ratios 0.01 to 0.06)
+    assert gallery["integrated_full_grid"]["coverage_median"] > 2 * gallery["integrated"]["coverage_median"] > 0.01
+    shared = pd.read_csv(quick_results / "07_integration_ablation" / "gallery_shared_cells.csv")
+    focus = shared[shared["cue"].isin(["focus_only", "focus_only_fine"])]
+    assert len(focus) == 4 and (focus["error_ratio_median"] < 0.3).all()
+    assert (quick_results / "07_integration_ablation" / "gallery_claims.png").is_file()
 
 
 # ------------------------------------------------------------------ 08 robustness
@@ -416,9 +453,9 @@ def test_08_robustness(quick_results, quick_sweep):
     raw = pd.read_csv(quick_sweep)
     # every row of the table was read, none failed: 6 focus tasks, 12 reconstructions (one verged, one with
     # image-structure targets, one joint, one full-grid with surface continuation, which the summaries of the
-    # paper's loop leave out: lab paper and full grid still have 2 seeds each)
-    assert m["rows_read"] == len(raw) == 18 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 12}
+    # paper's loop leave out: lab paper and full grid still have 2 seeds each), one ablation
+    assert m["rows_read"] == len(raw) == 19 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 12, "ablation": 1}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)

@@ -189,14 +189,61 @@ def test_bad_sweep_table_is_refused(tmp_path, table, message):
 
 
 def test_the_study_config_maps_every_claim_the_sweep_measures():
-    """Every claim of notebooks 02, 03, 05 and 04's patch claims has a selector; the others say why not."""
+    """Every claim of notebooks 02, 03, 05 and 07 (the ablation stage) and 04's patch claims has a selector;
+    the others say why not."""
     config = rp.load_config(rp.DEFAULT_CONFIG)
     assert config.sweep is not None and config.sweep.table.name == "table.csv"
     for claim in config.claims:
-        measured = claim.notebook in ("02_focus_search", "03_fixation", "05_six_fixation_map") \
-            or claim.metric.startswith("patch_")
+        measured = claim.notebook in ("02_focus_search", "03_fixation", "05_six_fixation_map",
+                                      "07_integration_ablation") or claim.metric.startswith("patch_")
+        if claim.notebook == "07_integration_ablation":
+            assert claim.sweep["stage"] == "ablation", claim.metric
         assert bool(claim.sweep) is measured, claim.metric
         assert bool(claim.sweep) != bool(claim.not_swept), claim.metric
     gallery = {c.metric: c.sweep["gallery_modes"] for c in config.claims if c.sweep.get("gallery_modes")}
     assert gallery == {"field_mean_abs_rel_error": ["paper", "full_grid"],
                        "field_gross_error_fraction": ["paper", "full_grid"], "full_grid_coverage": ["full_grid"]}
+
+
+def test_report_says_per_scene_whether_the_abstracts_claim_holds(tmp_path):
+    """A notebook whose metrics carry a ``gallery`` (notebook 07's) gets its own section; an ablation claim is
+    counted on the ablation rows of the lab seeds."""
+    recs = [{"task_id": f"abl-{seed}", "status": "ok", "error": "", "seconds": 1.0, "worker": "w",
+             "task": {**PARAMS, "stage": "ablation", "scene": "scenes/lab.toml", "fixations": 6, "seed": seed},
+             "row": {"integrated_full_grid.claim_holds": holds}} for seed, holds in ((0, True), (1, False), (2, True))]
+    folder = tmp_path / "sweep"
+    folder.mkdir()
+    table_frame(recs).to_csv(folder / "table.csv", index=False)
+    path = tmp_path / "reproduce.toml"
+    path.write_text(f'''
+[notebooks.nb]
+path = "{tmp_path / 'nb.ipynb'}"
+outputs = ["metrics.json"]
+
+[sweep]
+table = "{folder / 'table.csv'}"
+
+[[claims]]
+statement = "The integrated system is superior to each of its components."
+section = "Abstract"
+notebook = "nb"
+metric = "integrated_full_grid_claim_holds"
+comparison = "=="
+threshold = true
+kind = "comparison"
+sweep = {{ stage = "ablation", column = "integrated_full_grid.claim_holds" }}
+''')
+    config = rp.load_config(path)
+    gallery = {"lab": {"integrated_full_grid": {"seeds": 3, "claim_holds": 2, "coverage_holds": 3, "shared_holds": 2,
+                                                "coverage_median": 0.8, "best_single_cue": "focus_only_fine",
+                                                "best_single_cue_coverage_median": 0.52,
+                                                "worse_on_shared_cells": "stereo_uniform 1/3"}}}
+    results = tmp_path / "results"
+    (results / "nb").mkdir(parents=True)
+    (results / "nb" / "metrics.json").write_text(json.dumps({"integrated_full_grid_claim_holds": True,
+                                                            "gallery": gallery}))
+    text = rep.write_report(config, results).read_text()
+    assert "| == true | yes | 2 of 3 |" in text
+    section = text.split("## The abstract's claim on every scene")[1].split("## Set-up facts")[0]
+    assert ("- **lab**: full-grid mode holds on 2 of 3 seeds (no worse on shared cells on 2; worse than "
+            "stereo_uniform 1/3).") in section

@@ -26,7 +26,8 @@ from matplotlib.patches import Patch, Rectangle
 from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
 from vsrlib.observer.map.surface_map import SurfaceMap
 
-__all__ = ["CUE_COLOURS", "plot_ablation_bars", "plot_ablation_panoramas", "plot_ablation_accuracy"]
+__all__ = ["CUE_COLOURS", "plot_ablation_bars", "plot_ablation_panoramas", "plot_ablation_accuracy",
+           "plot_gallery_claims"]
 
 CUE_COLOURS = {"focus": "tab:orange", "vergence": "tab:purple", "stereo": "tab:blue", "integrated": "tab:green"}
 """Bar colour of each cue."""
@@ -211,4 +212,86 @@ def plot_ablation_accuracy(maps: dict, codes: dict, *, fixation_points=None, fie
                for col, label in zip(_ACCURACY_COLOURS[1:], ("within 1 %", "1 to 5 %", "over 5 % (gross)"))]
     fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, -0.02))
     fig.suptitle(title)
+    return fig
+
+
+_MAP_STYLE = {"integrated": ("paper mode", "tab:green"), "integrated_full_grid": ("full-grid mode", "darkgreen")}
+
+
+def plot_gallery_claims(claims, shared, *, title: str = "The abstract's claim on every scene of the sweep"):
+    """Per scene: coverage of both integrated maps beside the best single cue, and errors on shared cells.
+
+    Left, the median coverage over seeds of each integrated map and of the single cue of
+    highest median coverage, with the seeds on which the whole claim holds written beside
+    each map's bar (``k/n``). Right, per single cue compared on shared cells, the median
+    ratio of the map's mean error to the cue's there (log scale; right of 1 the map is
+    worse), with the seeds on which the map was no worse.
+
+    Parameters
+    ----------
+    claims : pandas.DataFrame
+        From :func:`vsrlib.evaluate.ablation_sweep.claim_table`.
+    shared : pandas.DataFrame
+        From :func:`vsrlib.evaluate.ablation_sweep.shared_cell_table`.
+    title : str
+
+    Returns
+    -------
+    fig : matplotlib Figure
+    """
+    import pandas as pd
+
+    for name, frame, need in (("claims", claims, {"scene", "integrated", "seeds", "claim_holds", "coverage_median",
+                                                   "best_single_cue", "best_single_cue_coverage_median"}),
+                              ("shared", shared, {"scene", "integrated", "cue", "seeds_compared", "no_worse",
+                                                  "error_ratio_median"})):
+        if not isinstance(frame, pd.DataFrame) or not need <= set(frame.columns):
+            raise TypeError(f"{name} must be the DataFrame of vsrlib.evaluate.ablation_sweep "
+                            f"(columns {', '.join(sorted(need))})")
+    scenes = list(dict.fromkeys(claims["scene"]))
+    rows = [(s, r) for s in scenes for r in shared[shared["scene"] == s].itertuples()]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(15, max(0.9 * len(scenes), 0.22 * len(rows), 1.0) + 2.2))
+    y = np.arange(len(scenes))
+    height = 0.27
+    for i, integrated in enumerate(("integrated", "integrated_full_grid")):
+        label, colour = _MAP_STYLE[integrated]
+        part = claims[claims["integrated"] == integrated].set_index("scene").reindex(scenes)
+        values = part["coverage_median"].to_numpy(float)
+        left.barh(y + (i - 1) * height, np.nan_to_num(values), height, color=colour, label=label)
+        for yi, v, k, n in zip(y + (i - 1) * height, values, part["claim_holds"], part["seeds"]):
+            if math.isfinite(v):
+                left.text(v, yi, f" {v:.2f}, claim {int(k)}/{int(n)}", va="center", fontsize=8)
+    best = claims.drop_duplicates("scene").set_index("scene").reindex(scenes)
+    left.barh(y + height, np.nan_to_num(best["best_single_cue_coverage_median"].to_numpy(float)), height,
+              color=CUE_COLOURS["focus"], label="best single cue")
+    for yi, v, cue in zip(y + height, best["best_single_cue_coverage_median"], best["best_single_cue"]):
+        if math.isfinite(v):
+            left.text(v, yi, f" {v:.2f} ({cue})", va="center", fontsize=8)
+    left.set_yticks(y, scenes)
+    left.invert_yaxis()
+    left.set_xlim(0, 1.45)
+    left.set_xlabel("coverage of the field within 1 % (median over seeds)")
+    left.legend(loc="lower right", fontsize=8)
+    left.grid(axis="x", alpha=0.3)
+    labels = [f"{s}: {r.cue} ({_MAP_STYLE[r.integrated][0]})" for s, r in rows]
+    ratios = np.array([r.error_ratio_median for _, r in rows], dtype=float)
+    yy = np.arange(len(rows))
+    colours = [_MAP_STYLE[r.integrated][1] for _, r in rows]
+    right.barh(yy, np.where(np.isfinite(ratios), ratios, 1.0) - 1.0, left=1.0, color=colours)
+    for yi, v, (_, r) in zip(yy, ratios, rows):
+        right.text(max(v, 1.0) if math.isfinite(v) else 1.0, yi,
+                   f" {v:.2f}, no worse {r.no_worse}/{r.seeds_compared}", va="center", fontsize=7)
+    right.axvline(1.0, color="k", lw=0.8)
+    right.set_xscale("log")
+    finite = ratios[np.isfinite(ratios) & (ratios > 0)]
+    right.set_xlim(min(finite.min(), 1.0) / 2 if finite.size else 0.1,
+                   max(finite.max(), 1.0) * 8 if finite.size else 10.0)   # room for the labels
+    right.set_yticks(yy, labels, fontsize=7)
+    right.invert_yaxis()
+    right.set_xlabel("map's mean error / cue's, on the cells both mapped (median over seeds)")
+    right.grid(axis="x", alpha=0.3)
+    if not rows:
+        right.text(0.5, 0.5, "no single cue shares enough cells", transform=right.transAxes, ha="center")
+    fig.suptitle(title)
+    fig.tight_layout()
     return fig

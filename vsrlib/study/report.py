@@ -12,6 +12,8 @@ reproduction config (:func:`vsrlib.study.reproduce.load_config`) and each notebo
   criterion holds in the sweep's table (:func:`sweep_claim_counts`), and a second table
   with the claims that make sense on any scene, per scene and mode of the sweep
   (:func:`gallery_claim_counts`); when the table is missing the report says so;
+* per scene of the sweep, whether the abstract's claim holds, from the ablation
+  notebook's ``gallery`` entry (:func:`vsrlib.evaluate.ablation_sweep.gallery_claim_text`);
 * the set-up facts, in their own table (true by construction, not evidence);
 * per notebook, its parameters, figures and every metric.
 
@@ -28,6 +30,7 @@ from typing import TYPE_CHECKING
 
 from vsrlib.common.files import atomic_write_text
 from vsrlib.evaluate import sweep_summary
+from vsrlib.evaluate.ablation_sweep import gallery_claim_text
 from vsrlib.evaluate.sweep_summary import COMPARISONS
 
 if TYPE_CHECKING:   # the config's classes, for annotations only (reproduce imports this module)
@@ -522,6 +525,22 @@ def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Pat
     return lines + [""]
 
 
+def _ablation_gallery_section(metrics: dict) -> list:
+    """The abstract's claim per scene of the sweep, from the ablation notebook's ``gallery`` entry."""
+    lines = []
+    for name, m in metrics.items():
+        if not isinstance(m, dict) or not isinstance(m.get("gallery"), dict):
+            continue
+        lines += ["## The abstract's claim on every scene", "",
+                  f"From notebook {name} on the sweep's ablation rows: per scene, on how many seeds the integrated "
+                  "map (paper mode, and the full-grid extension) covers more of the field within 1 % than every "
+                  "single cue over the same scan *and*, on the cells it shares with each cue (at least 1 000), has a "
+                  "mean error no worse than that cue's; where it does not, which part fails.", "",
+                  gallery_claim_text(m["gallery"]) if m["gallery"] else "No ablation rows in the sweep's table yet.",
+                  ""]
+    return lines
+
+
 def write_report(config: Config, results) -> Path:
     """Write ``<results>/README.md``: the paper's claims beside the measured metrics.
 
@@ -545,6 +564,7 @@ def write_report(config: Config, results) -> Path:
     lines += _claims_section(config, metrics, results, [_count_cell(c) for c in counts])
     lines += _sweep_notes(config, counts, missing)
     lines += _gallery_section(config, table, failures, missing)
+    lines += _ablation_gallery_section(metrics)
     lines += _facts_section(config, metrics, results)
     lines += _future_work_section(config, metrics)
     lines += ["## Notebooks", ""]
