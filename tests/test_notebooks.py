@@ -422,6 +422,10 @@ def test_07_integration_ablation(quick_results, quick_sweep):
     assert m["integrated_worse_on_shared_cells"] == [
         r.method for r in paired.itertuples() if r.method in SINGLE_CUE_METHODS and r.common_cells >= MIN_SHARED_CELLS
         and not r.reference_mean_abs_rel_error <= r.mean_abs_rel_error]
+    # each map merged at least one and at most one patch per scan step into the cells they share
+    shared_rows = paired[paired["common_cells"] > 0]
+    for column in ("mean_patches", "reference_mean_patches"):
+        assert shared_rows[column].between(1, m["scan_steps"]).all(), column
     for name, beats in (("integrated", m["integrated_beats_every_single_cue_on_coverage"]),
                         ("integrated_full_grid", m["integrated_full_grid_beats_every_single_cue_on_coverage"])):
         assert set(m[f"{name}_worse_on_shared_cells"]) <= set(SINGLE_CUE_METHODS)

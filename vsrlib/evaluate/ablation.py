@@ -48,7 +48,7 @@ ABLATION_COLUMNS = ("method", "cue", "coverage", "mean_abs_rel_error", "median_a
 """Columns of :func:`ablation_table` (fractions, not percent)."""
 
 PAIRED_COLUMNS = ("method", "reference", "common_cells", "mean_abs_rel_error", "reference_mean_abs_rel_error",
-                  "gross_error_fraction", "reference_gross_error_fraction")
+                  "gross_error_fraction", "reference_gross_error_fraction", "mean_patches", "reference_mean_patches")
 """Columns of :func:`paired_errors`."""
 
 MIN_SHARED_CELLS = 1000
@@ -173,7 +173,10 @@ def paired_errors(ablation, truth, *, reference: str = "integrated", field=FIELD
     pandas.DataFrame
         Columns :data:`PAIRED_COLUMNS`, one row per other method; errors NaN where the
         maps share no cell. Cells without a surface behind count as gross errors and are
-        left out of the means.
+        left out of the means. ``mean_patches`` and ``reference_mean_patches``: the mean
+        number of patches each map merged into those cells (its own bookkeeping,
+        :meth:`~vsrlib.observer.map.surface_map.SurfaceMap.count_grid`): a map that saw a
+        surface from several head states averages their noise.
     """
     runs = _runs(ablation)
     truth = _truth(truth)
@@ -181,6 +184,7 @@ def paired_errors(ablation, truth, *, reference: str = "integrated", field=FIELD
         raise ValueError(f"reference {reference!r} is not among the methods {list(runs)}")
     bounds = check_field(field)
     ref_grid = _abs_error_grid(runs[reference].surface_map, truth, bounds)
+    ref_patches = runs[reference].surface_map.count_grid()
     rows = []
     for name, run in runs.items():
         if name == reference:
@@ -200,7 +204,8 @@ def paired_errors(ablation, truth, *, reference: str = "integrated", field=FIELD
 
         rows.append({"method": name, "reference": reference, "common_cells": n, "mean_abs_rel_error": mean(grid),
                      "reference_mean_abs_rel_error": mean(ref_grid), "gross_error_fraction": gross(grid),
-                     "reference_gross_error_fraction": gross(ref_grid)})
+                     "reference_gross_error_fraction": gross(ref_grid),
+                     "mean_patches": mean(run.surface_map.count_grid()), "reference_mean_patches": mean(ref_patches)})
     return pd.DataFrame(rows, columns=list(PAIRED_COLUMNS))
 
 
