@@ -16,7 +16,12 @@ runs it on fresh worlds of one scene and scores every map the same way
   the field.
 
 :func:`ablation_verdict` reads the table: does the integrated system beat every single
-cue on coverage (higher) and on error (lower mean error, and no more gross errors)?
+cue on coverage (higher) and on error (lower mean error, and no more gross errors), each
+over its own cells? :func:`paired_errors` scores two maps on the cells both mapped, and
+:func:`ablation_claim` states the whole claim for one integrated map: more coverage than
+every single cue, and a mean error no worse than each cue's on the cells they share (at
+least :data:`MIN_SHARED_CELLS`, :func:`shared_cell_verdict`). The sweep's ``ablation``
+stage records it per scene and seed (:mod:`vsrlib.evaluate.ablation_sweep` counts it).
 
 References
 ----------
