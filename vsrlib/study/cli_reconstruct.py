@@ -90,10 +90,11 @@ def save_reconstruction_figures(reconstruction, out_dir, *, tables: dict | None 
         save(figs.plot_coverage(tables), "coverage_by_fixation")
     drawer = None
     if scene is not None:
+        from functools import partial
+
         from vsrlib.figures.fixation import draw_scene_top
 
-        def drawer(ax):
-            draw_scene_top(ax, scene)
+        drawer = partial(draw_scene_top, scene=scene)   # drawer(ax)
     save(figs.plot_fixation_top_view(reconstruction, scene_drawer=drawer), "fixation_order_top_view")
     if reconstruction.map is not None:
         if pyvista:

@@ -801,7 +801,7 @@ def reproduce(config_path=DEFAULT_CONFIG, *, results=DEFAULT_RESULTS, only: list
     if only:
         absent = [n for n in names if not config.notebooks[n].present]
         if absent:
-            raise ReproduceError(f"--only: notebook file(s) missing: "
+            raise ReproduceError("--only: notebook file(s) missing: "
                                  + ", ".join(f"{n} ({config.notebooks[n].path})" for n in absent))
     plan = _plan(config, names, dict(overrides or {}), quick, results, bool(only))
     results.mkdir(parents=True, exist_ok=True)
