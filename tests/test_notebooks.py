@@ -602,13 +602,15 @@ def test_report_measures_every_claim_of_the_notebooks_run(quick_results):
 
 
 @pytest.mark.notebooks
-def test_the_loop_and_the_ablation_are_deterministic(quick_results, tmp_path):
+def test_the_loop_and_the_ablation_are_deterministic(quick_results, quick_sweep, tmp_path):
     """Same parameters, same bytes: notebooks 05 (the loop) and 07 (the ablation) run again."""
     again = tmp_path / "again"
     calibration = quick_results / "02_focus_search" / "focus_calibration.json"
-    # the same calibration path as the first run, so that calibration_source is the same too
+    # the same calibration path as the first run, so that calibration_source is the same too, and the
+    # same sweep table (07 reads its ablation rows)
     assert main(["reproduce", "--quick", "--only", "05_six_fixation_map", "07_integration_ablation",
-                 "--jobs", "2", "--results", str(again), "-p", "FOCUS_CALIBRATION", str(calibration)]) == 0
+                 "--jobs", "2", "--results", str(again), "-p", "FOCUS_CALIBRATION", str(calibration),
+                 "-p", "SWEEP_TABLE", str(quick_sweep)]) == 0
     for name, files in (("05_six_fixation_map", ("metrics.json", "evaluation_by_fixation.csv", "occlusion_log.csv")),
                         ("07_integration_ablation", ("metrics.json", "scan.csv", "paired_errors.csv"))):
         for file in files:
