@@ -42,14 +42,16 @@ def write_table(folder: Path) -> Path:
     return path
 
 
-CONFIG = '''
+CONFIG_HEADER = '''
 [notebooks.nb]
 path = "{nb}"
 outputs = ["metrics.json"]
 
 [sweep]
 table = "{table}"
+'''
 
+CONFIG = CONFIG_HEADER + '''
 [[claims]]
 statement = "The map is accurate."
 section = "6.3"
@@ -215,14 +217,7 @@ def test_report_says_per_scene_whether_the_abstracts_claim_holds(tmp_path):
     folder.mkdir()
     table_frame(recs).to_csv(folder / "table.csv", index=False)
     path = tmp_path / "reproduce.toml"
-    path.write_text(f'''
-[notebooks.nb]
-path = "{tmp_path / 'nb.ipynb'}"
-outputs = ["metrics.json"]
-
-[sweep]
-table = "{folder / 'table.csv'}"
-
+    path.write_text(CONFIG_HEADER.format(nb=tmp_path / "nb.ipynb", table=folder / "table.csv") + '''
 [[claims]]
 statement = "The integrated system is superior to each of its components."
 section = "Abstract"
@@ -231,7 +226,7 @@ metric = "integrated_full_grid_claim_holds"
 comparison = "=="
 threshold = true
 kind = "comparison"
-sweep = {{ stage = "ablation", column = "integrated_full_grid.claim_holds" }}
+sweep = { stage = "ablation", column = "integrated_full_grid.claim_holds" }
 ''')
     config = rp.load_config(path)
     gallery = {"lab": {"integrated_full_grid": {"seeds": 3, "claim_holds": 2, "coverage_holds": 3, "shared_holds": 2,

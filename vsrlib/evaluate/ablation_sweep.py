@@ -216,11 +216,9 @@ def gallery_claim_text(gallery: dict) -> str:
     for scene, maps in gallery.items():
         parts = []
         for integrated, m in maps.items():
-            n = m["seeds"]
-            verdict = "holds" if m["claim_holds"] == n else ("holds on none" if m["claim_holds"] == 0
-                                                             else f"holds on {m['claim_holds']} of {n} seeds")
-            if verdict == "holds":
-                verdict = f"holds on every seed ({n})"
+            n, k = m["seeds"], m["claim_holds"]
+            verdict = (f"holds on every seed ({n})" if k == n else "holds on none" if k == 0
+                       else f"holds on {k} of {n} seeds")
             why = []
             if m["coverage_holds"] < n:
                 why.append(f"coverage above every single cue on {m['coverage_holds']}, median {m['coverage_median']:.3f} "
