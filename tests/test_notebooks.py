@@ -98,6 +98,14 @@ continuation = "planes"
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -124,8 +132,8 @@ def _lab_without_barrel(folder):
 def quick_sweep(tmp_path_factory):
     """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
-    image-structure targets and the joint criterion) and of the lab without its barrel, and a one-fixation
-    ablation of the lab."""
+    image-structure targets and the joint criterion; with surface continuation, one and two fixations: 08's
+    fixation budget) and of the lab without its barrel, and a one-fixation ablation of the lab."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -139,7 +147,8 @@ def quick_results(tmp_path_factory, quick_sweep):
     """Run every notebook that can run, in quick mode, into a temporary results folder (08 reads the quick sweep)."""
     results = tmp_path_factory.mktemp("results")
     assert main(["reproduce", "--quick", "--jobs", "2", "--results", str(results),
-                 "-p", "SWEEP_TABLE", str(quick_sweep)]) == 0
+                 "-p", "SWEEP_TABLE", str(quick_sweep), "-p", "BUDGET_FIXATIONS", "2",
+                 "-p", "REFERENCE_FIXATIONS", "1"]) == 0
     return results
 
 
@@ -455,11 +464,11 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 12 reconstructions (one verged, one with
-    # image-structure targets, one joint, one full-grid with surface continuation, which the summaries of the
+    # every row of the table was read, none failed: 6 focus tasks, 13 reconstructions (one verged, one with
+    # image-structure targets, one joint, two full-grid with surface continuation, which the summaries of the
     # paper's loop leave out: lab paper and full grid still have 2 seeds each), one ablation
-    assert m["rows_read"] == len(raw) == 19 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 12, "ablation": 1}
+    assert m["rows_read"] == len(raw) == 20 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 13, "ablation": 1}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -498,6 +507,34 @@ def test_08_robustness(quick_results, quick_sweep):
     assert k_of_n["field_mean_abs_rel_error"]["k"] == 0 and k_of_n["field_mean_abs_rel_error"]["n"] == 2
     claims = pd.read_csv(quick_results / "08_robustness" / "claims_k_of_n.csv")
     assert not claims["note"].str.startswith("undecidable").any()
+    _check_budget(m, raw, quick_results / "08_robustness")
+
+
+def _check_budget(m, raw, out):
+    """08's fixation budget on the quick sweep: the two-fixation run beside the one-fixation run (lab, seed 0)."""
+    import pandas as pd
+
+    assert m["budget_fixations"] == 2 and m["reference_fixations"] == 1
+    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
+    one, two = (grown[grown["fixations"] == n].iloc[0] for n in (1, 2))
+    lab = m["budget"]["lab"]
+    # the same code made both rows, so the long run begins with the short one: its coverage after one
+    # fixation is the short run's, and the frames it adds are its second fixation's (measured: 0.201 -> 0.40)
+    assert lab["seeds"] == 1 and lab["same_first_fixations"] == 1
+    assert lab["coverage_at_reference"] == pytest.approx(one["coverage"], rel=1e-9)     # metrics.json: 10 digits
+    assert lab["coverage"] == pytest.approx(two["coverage"], rel=1e-9) and lab["coverage"] > 1.5 * one["coverage"]
+    assert lab["extra_frames"] == two["frames"] - one["frames"] > 0
+    assert lab["frames_per_added_percent"] == pytest.approx(
+        lab["extra_frames"] / (100 * (two["coverage"] - one["coverage"])))
+    # against truth: two fixations map the lab accurately (the issue's error bounds: 0.10 % mean, 0.1 % gross)
+    assert lab["field_mean_abs_rel_error_worst"] <= 1e-3 and lab["field_gross_error_fraction_worst"] <= 1e-3
+    # the lab's field is textured everywhere; the per-object shares of the field it covered sum to its coverage
+    # (the medians of one seed are that seed's figures)
+    assert m["textured_bound"] == {"lab": 1.0}
+    losses = pd.read_csv(out / "coverage_loss_by_object.csv")
+    assert losses["field_share"].sum() == pytest.approx(1.0)
+    assert losses["covered_share"].sum() == pytest.approx(two["coverage"], rel=1e-6)
+    assert m["coverage_lost_most"]["lab"] == losses.iloc[0]["object"]
     # without its barrel the lab's first fixation is the rear wall: no occlusion to find
     no_barrel = raw[raw["scene"].str.endswith("no_barrel.toml", na=False)]
     assert set(no_barrel["first_fixation_object"]) == {"rear_wall"}
@@ -553,7 +590,7 @@ def test_09_future_work(quick_results, quick_sweep):
         assert mine[f"lab.{value}"]["coverage"] == pytest.approx(float(lab[lab[column] == value]["coverage"].iloc[0]))
     # surface continuation against the full grid's matching alone, on the full-grid rows
     full = raw[(raw["stage"] == "reconstruct") & raw["scene"].str.endswith("/lab.toml", na=False)
-               & (raw["mode"] == "full_grid")]
+               & (raw["mode"] == "full_grid") & (raw["fixations"] == 1)]   # not 08's two-fixation budget
     mine = m["sweep_continuation"]
     assert mine["lab.planes"]["seeds"] == 1 and mine["lab.planes"]["paired_seeds"] == 1
     assert mine["lab.none"]["seeds"] == 2

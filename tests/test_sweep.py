@@ -109,9 +109,10 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     assert complete_task({"stage": "focus", "seed": 0})["stereo"] is None
     # so do the later variants, and each one off its default is a new task; the summaries' paper values
     # are the sweep's defaults
-    from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS
+    from vsrlib.evaluate.sweep_summary import PAPER_FIXATIONS, VARIANT_DEFAULTS
     from vsrlib.study.sweep_config import LATER_PARAMETERS
     assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS}
+    assert PAPER_FIXATIONS == STAGE_PARAMETERS["reconstruct"]["fixations"]
     for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance"),
                         ("continuation", "planes")):
         paper = STAGE_PARAMETERS["reconstruct"][name]

@@ -48,6 +48,9 @@ SWEEP_HINT = "run `make sweep` (python -m vsrlib sweep sweeps/gallery.toml) to m
 """What to do when the sweep's table is missing."""
 
 MODES = ("paper", "full_grid")
+PAPER_FIXATIONS = 6
+"""The paper's six fixations (Section 6.3): the reconstruct stage's default budget (the sweep's
+``vsrlib.study.sweep_config.STAGE_PARAMETERS``; ``tests/test_sweep.py`` checks that they agree)."""
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",

@@ -96,6 +96,12 @@ def _variant_rows(table: pd.DataFrame, parameter: str, variant, mode: str, noise
     return rows[rows[parameter] == variant]
 
 
+def _on_budget(rows: pd.DataFrame, reference: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the fixation budgets the reference's rows ran: a variant is compared on the
+    reference's budget (the sweep also gives some variants a longer one, notebook 08's budget)."""
+    return rows[rows["fixations"].isin(set(reference["fixations"]))]
+
+
 def _group_figures(rows: pd.DataFrame) -> dict:
     """The seeds' count and medians of one scene and value (NaN where no row holds the figure)."""
     fixations = _numbers(rows, "fixations_run" if "fixations_run" in rows else "fixations")
@@ -167,7 +173,7 @@ def variant_summary(table: pd.DataFrame, *, parameter: str = "stereo", reference
     tidy = tidy_table(table)
     records = []
     ref_all = _variant_rows(tidy, parameter, reference, mode, noise_sigma)
-    var_all = _variant_rows(tidy, parameter, variant, mode, noise_sigma)
+    var_all = _on_budget(_variant_rows(tidy, parameter, variant, mode, noise_sigma), ref_all)
     for scene in dict.fromkeys(var_all["scene_name"]):
         ref, var = ref_all[ref_all["scene_name"] == scene], var_all[var_all["scene_name"] == scene]
         paired = ref.set_index("seed")["field_mean_abs_rel_error"].astype(float).to_frame("ref").join(
@@ -200,8 +206,9 @@ def coverage_curves(table: pd.DataFrame, *, parameter: str = "stereo", reference
                          f"got {parameter!r}")
     tidy = tidy_table(table)
     records = []
+    ref_all = _variant_rows(tidy, parameter, reference, mode, noise_sigma)
     for value in (reference, variant):
-        rows = _variant_rows(tidy, parameter, value, mode, noise_sigma)
+        rows = _on_budget(_variant_rows(tidy, parameter, value, mode, noise_sigma), ref_all)
         for scene in dict.fromkeys(rows["scene_name"]):
             curves = _coverage_lists(rows[rows["scene_name"] == scene])
             for k in range(max((len(c) for c in curves), default=0)):
