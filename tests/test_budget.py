@@ -154,7 +154,7 @@ def test_budget_figures_draw_a_panel_per_scene():
                            "covered_share": [0.1, 0.3, 0.2], "lost_share": [0.4, 0.0, 0.0]})
     fig = plot_coverage_loss(losses, top=2)
     labels = [t.get_text() for t in fig.axes[0].get_yticklabels()]
-    assert labels == ["x", "y", "1 others"] and "lost 40 %" in fig.axes[0].get_title()     # largest loss on top
+    assert labels == ["x", "y", "1 other"] and "lost 40 %" in fig.axes[0].get_title()     # largest loss on top
     with pytest.raises(ValueError, match="curves must be a non-empty table"):
         plot_budget_curves(curves.iloc[:0])
     with pytest.raises(ValueError, match="top must be a positive integer"):

@@ -86,22 +86,23 @@ def bound_name(bound: float) -> str:
     return f"fixations_to_{_percent(bound)}"
 
 
-def _long_rows(table, fixations, mode, continuation, noise_sigma, quick) -> pd.DataFrame:
+def _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure="leave") -> pd.DataFrame:
     rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
-                       continuation=continuation)
+                       continuation=continuation, after_failure=after_failure)
     return rows[rows["fixations"] == fixations]
 
 
 def budget_scene_files(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
-                       continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False) -> dict:
+                       continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
+                       after_failure: str = "leave") -> dict:
     """``{scene name: scene file as the table names it}`` of the long runs, in the table's order."""
-    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick)
+    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
     return dict(zip(picked["scene_name"], picked["scene"]))
 
 
 def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations: int = PAPER_FIXATIONS,
                 mode: str = "full_grid", continuation: str = "planes", noise_sigma: float = 1.0,
-                bounds=(0.85, 0.90), quick: bool | None = False) -> pd.DataFrame:
+                bounds=(0.85, 0.90), quick: bool | None = False, after_failure: str = "leave") -> pd.DataFrame:
     """Per scene and seed, the long run beside the reference run of the same task otherwise.
 
     Parameters
@@ -119,6 +120,10 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
         missing where the run never reached it).
     quick : bool or None
         The quick tasks' rows instead of the full ones (None: both).
+    after_failure : {'leave', 'retry'}
+        The long runs' rule after a failed fixation (the sweep's ``after_failure``); the
+        reference rows are always the loop the six-fixation rows ran ('leave'), so for
+        'retry' they agree only where no failure changed the first fixations.
 
     Returns
     -------
@@ -138,10 +143,8 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
     """
     _check_budget(fixations, reference_fixations)
     bounds = _check_bounds(bounds)
-    rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
-                       continuation=continuation)
-    long_rows = rows[rows["fixations"] == fixations]
-    ref_rows = rows[rows["fixations"] == reference_fixations]
+    long_rows = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    ref_rows = _long_rows(table, reference_fixations, mode, continuation, noise_sigma, quick)
     records = []
     scene_order = {name: k for k, name in enumerate(dict.fromkeys(long_rows["scene_name"]))}
     ordered = long_rows.assign(_scene=long_rows["scene_name"].map(scene_order)).sort_values(["_scene", "seed"],
@@ -219,34 +222,39 @@ def budget_summary(rows: pd.DataFrame, *, bounds=(0.85, 0.90)) -> pd.DataFrame:
 
 
 def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
-                  continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False) -> pd.DataFrame:
+                  continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
+                  after_failure=("leave", "retry")) -> pd.DataFrame:
     """Per scene and fixation, the median, lowest and highest coverage over the long runs' seeds.
 
     Parameters
     ----------
     table : pandas.DataFrame
         The sweep's table; the other parameters select the long rows as :func:`budget_rows` does.
+    after_failure : str or sequence of str
+        The loops drawn (those with rows), each its own curves.
 
     Returns
     -------
     pandas.DataFrame
-        Columns ``scene``, ``fixation`` (1-based), ``median``, ``low``, ``high`` (0..1)
+        Columns ``scene``, ``after_failure``, ``fixation`` (1-based), ``median``, ``low``, ``high`` (0..1)
         over every run, a run that stopped before that fixation counting with its final
         coverage (its map no longer changes), and ``seeds`` (runs that made that many
         fixations).
     """
-    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick)
+    loops = [after_failure] if isinstance(after_failure, str) else list(after_failure)
     records = []
-    for scene in dict.fromkeys(picked["scene_name"]):
-        curves = [_curve(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
-        curves = [c for c in curves if c]
-        for k in range(max((len(c) for c in curves), default=0)):
-            # a run that stopped early (the reachable field mapped) keeps its last map
-            at_k = np.asarray([c[min(k, len(c) - 1)] for c in curves], float)
-            records.append({"scene": scene, "fixation": k + 1, "median": float(np.median(at_k)),
-                            "low": float(at_k.min()), "high": float(at_k.max()),
-                            "seeds": int(sum(len(c) > k for c in curves))})
-    return pd.DataFrame(records, columns=["scene", "fixation", "median", "low", "high", "seeds"])
+    for loop in loops:
+        picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, loop)
+        for scene in dict.fromkeys(picked["scene_name"]):
+            curves = [_curve(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
+            curves = [c for c in curves if c]
+            for k in range(max((len(c) for c in curves), default=0)):
+                # a run that stopped early (the reachable field mapped) keeps its last map
+                at_k = np.asarray([c[min(k, len(c) - 1)] for c in curves], float)
+                records.append({"scene": scene, "after_failure": loop, "fixation": k + 1,
+                                "median": float(np.median(at_k)), "low": float(at_k.min()),
+                                "high": float(at_k.max()), "seeds": int(sum(len(c) > k for c in curves))})
+    return pd.DataFrame(records, columns=["scene", "after_failure", "fixation", "median", "low", "high", "seeds"])
 
 
 def budget_metrics(summary: pd.DataFrame) -> dict:
@@ -261,7 +269,7 @@ def budget_metrics(summary: pd.DataFrame) -> dict:
 
 def budget_object_coverage(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
                            continuation: str = "planes", noise_sigma: float = 1.0,
-                           quick: bool | None = False) -> dict:
+                           quick: bool | None = False, after_failure: str = "leave") -> dict:
     """Per scene, the median over the long runs' seeds of each object's coverage.
 
     Returns
@@ -270,7 +278,7 @@ def budget_object_coverage(table: pd.DataFrame, *, fixations: int = 12, mode: st
         ``{scene: {object: median of coverage_by_object.<object> (0..1)}}``, for the
         objects with a figure (an object with no direction in the field has none).
     """
-    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick)
+    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
     prefix = "coverage_by_object."
     out = {}
     for scene in dict.fromkeys(picked["scene_name"]):

@@ -54,7 +54,7 @@ PAPER_FIXATIONS = 6
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none"}
+                    "continuation": "none", "after_failure": "leave"}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
@@ -170,7 +170,7 @@ def _scene_name(scene) -> str:
 def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise_sigma=None, fixations=None,
                 quick: bool | None = False, stereo: str | None = "reset", targets: str | None = "geometry",
                 estimation: str | None = "two_step", fusion: str | None = "confidence",
-                continuation: str | None = "none") -> pd.DataFrame:
+                continuation: str | None = "none", after_failure: str | None = "leave") -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -198,6 +198,9 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         Its map's fusion (default by confidence); None keeps both.
     continuation : {'none', 'planes'} or None
         Its stereo's surface continuation (default none, the paper's); None keeps both.
+    after_failure : {'leave', 'retry'} or None
+        What a failed fixation leaves untried (default its neighbourhood, the loop the
+        first rows ran); None keeps both.
     """
     rows = table[table["stage"] == stage]
     if quick is not None:
@@ -212,7 +215,7 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         rows = rows[rows["fixations"] == fixations]
     if stage == "reconstruct":
         for name, value in (("stereo", stereo), ("targets", targets), ("estimation", estimation),
-                            ("fusion", fusion), ("continuation", continuation)):
+                            ("fusion", fusion), ("continuation", continuation), ("after_failure", after_failure)):
             if value is not None and name in rows.columns:
                 rows = rows[rows[name] == value]
     return rows

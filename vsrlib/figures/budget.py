@@ -47,7 +47,8 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
     ----------
     curves : pandas.DataFrame
         From :func:`vsrlib.evaluate.budget.budget_curves`: ``scene``, ``fixation``,
-        ``median``, ``low``, ``high`` (0..1) and ``seeds``.
+        ``median``, ``low``, ``high`` (0..1) and ``seeds``; with ``after_failure``, a line
+        (and band) per loop.
     bounds : sequence of float
         Coverages drawn as dashed lines (0..1).
     reference_fixations : int
@@ -71,20 +72,28 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
                  "vsrlib.evaluate.budget.budget_curves")
     scenes = list(dict.fromkeys(curves["scene"]))
     fig, axes = _panels(len(scenes))
+    loops = list(dict.fromkeys(curves["after_failure"])) if "after_failure" in curves else [None]
     for ax, scene in zip(axes, scenes):
-        line = curves[curves["scene"] == scene].sort_values("fixation")
-        k = line["fixation"].to_numpy(int)
-        ax.fill_between(k, 100 * line["low"].astype(float), 100 * line["high"].astype(float), color="C0", alpha=0.2,
-                        label="lowest to highest seed")
-        ax.plot(k, 100 * line["median"].astype(float), "o-", color="C0", ms=3,
-                label=f"median ({int(line['seeds'].max())} seeds)")
+        k = np.arange(1, 2)
+        for c, loop in enumerate(loops):
+            line = curves[(curves["scene"] == scene) & ((curves["after_failure"] == loop) if loop else True)]
+            if not len(line):
+                continue
+            line = line.sort_values("fixation")
+            k = np.union1d(k, line["fixation"].to_numpy(int))
+            name = f"after a failure: {loop}, " if loop and len(loops) > 1 else ""
+            x = line["fixation"].to_numpy(int)
+            ax.fill_between(x, 100 * line["low"].astype(float), 100 * line["high"].astype(float), color=f"C{c}",
+                            alpha=0.2, label="lowest to highest seed" if c == 0 else None)
+            ax.plot(x, 100 * line["median"].astype(float), "o-", color=f"C{c}", ms=3,
+                    label=f"{name}median ({int(line['seeds'].max())} seeds)")
         for j, b in enumerate(bounds):
             ax.axhline(100 * b, color="k", ls="--", lw=0.8, alpha=0.4 + 0.3 * j)
             above = j == len(bounds) - 1      # the highest bound's label above its line, the others below
             ax.text(k[0], 100 * b + (0.8 if above else -4.5), f"{100 * b:.0f} %", fontsize=7, alpha=0.7)
         ax.axvline(reference_fixations, color="C3", lw=0.8, alpha=0.6, label=f"{reference_fixations} fixations")
         bound = (textured or {}).get(scene)
-        if bound is not None and bound < 1:
+        if bound is not None and bound < 1 - 1e-6:      # the shares of a textured field sum to 1 in floats
             ax.axhline(100 * bound, color="C2", ls=":", lw=1.5, label=f"textured field {100 * bound:.0f} %")
         ax.set_title(scene)
         ax.set_xlabel("fixation")
@@ -133,13 +142,14 @@ def plot_coverage_loss(losses: pd.DataFrame, *, top: int = 5, title: str = ""):
         names, covered, lost = list(shown["object"]), list(shown["covered_share"]), list(shown["lost_share"])
         if len(rows) > top:
             rest = rows.iloc[top:]
-            names.append(f"{len(rest)} others")
+            names.append(f"{len(rest)} other" + ("s" if len(rest) > 1 else ""))
             covered.append(rest["covered_share"].sum())
             lost.append(rest["lost_share"].sum())
         y = np.arange(len(names))[::-1]
         ax.barh(y, 100 * np.asarray(covered), color="C0", label="covered")
         ax.barh(y, 100 * np.asarray(lost), left=100 * np.asarray(covered), color="C3", alpha=0.7, label="lost")
         ax.set_yticks(y, names, fontsize=8)
+        ax.set_xlim(left=0)
         ax.set_xlabel("share of the field, %")
         ax.set_title(f"{scene}: lost {100 * rows['lost_share'].sum():.0f} % of the field")
         ax.grid(axis="x", alpha=0.3)

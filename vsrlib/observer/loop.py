@@ -253,6 +253,13 @@ class SelectionOptions:
         target and fixation point are not chosen again. 0 turns this off.
     unproductive_radius : float, rad
         0..45 deg; default :data:`DEFAULT_UNPRODUCTIVE_RADIUS_RAD` (half the view at 17.5 mm).
+    failed_radius : float or None, rad
+        The radius (0..45 deg) left round a fixation that *failed* (no map cell could come
+        of it: registration or focus gave up), where an unproductive one leaves
+        ``unproductive_radius``; None (the default, the loop the sweep's rows ran) treats a
+        failed fixation as unproductive. A failure says nothing of the map's border there,
+        and a wide radius round it can leave a reachable part of the field untried
+        (measured on the corridor, notebook 08).
     unmapped_per : {'field', 'view'} or None
         Normalisation of criterion 8's unmapped share U (see
         :func:`vsrlib.observer.select.targets.unmapped_view_fraction`).
@@ -277,6 +284,7 @@ class SelectionOptions:
     max_fixation_retries: int = 2
     min_new_cells: int = DEFAULT_MIN_NEW_CELLS
     unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD
+    failed_radius: float | None = None
     unmapped_per: str | None = None
     complete_fraction: float = 0.98
 
@@ -292,6 +300,8 @@ class SelectionOptions:
             "min_new_cells": check_number("min_new_cells", self.min_new_cells, lo=0, hi=10_000_000, integer=True),
             "unproductive_radius": check_number("unproductive_radius", self.unproductive_radius, lo=0.0,
                                                 hi=math.radians(45.0)),
+            "failed_radius": (None if self.failed_radius is None else
+                              check_number("failed_radius", self.failed_radius, lo=0.0, hi=math.radians(45.0))),
             "complete_fraction": check_number("complete_fraction", self.complete_fraction, lo=0.0, lo_open=True,
                                               hi=1.0),
         }
@@ -1037,8 +1047,9 @@ def leave_tried_directions(settings: RunSettings, state: ScanState, step: Fixati
     state.exclude_known((step.choice.target_home if step.choice else None, fixated), options.exclude_radius)
     if step.k > 1 and step.choice and step.row["cells_new"] < options.min_new_cells:
         step.row["unproductive"] = True
-        state.exclude_known((step.choice.border_point_home, step.choice.target_home, fixated),
-                            options.unproductive_radius)
+        failed = step.record is None or not step.record.success
+        radius = options.failed_radius if failed and options.failed_radius is not None else options.unproductive_radius
+        state.exclude_known((step.choice.border_point_home, step.choice.target_home, fixated), radius)
 
 
 def _close_row(device, settings: RunSettings, state: ScanState, step: FixationStep, run: Reconstruction) -> None:
@@ -1141,6 +1152,8 @@ def _parameters(settings: RunSettings) -> dict:
             "complete_fraction": s.complete_fraction, "k4": w.k4, "k5": w.k5, "k6": w.k6,
             "min_new_cells": s.min_new_cells,
             "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
+            # recorded when set: the rows and files of the loop before this option stay as they were
+            **({"failed_radius_rad": s.failed_radius} if s.failed_radius is not None else {}),
             "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
             "unmapped_per": s.unmapped_per, "estimation": settings.estimation,
             "joint_weights": asdict(settings.joint_weights)}

@@ -22,6 +22,7 @@ product of its lists::
     estimation = ["two_step", "joint"]     # fixation, then stereo (the paper's), or one criterion (4.2.2)
     fusion = ["confidence", "inverse_variance"]   # how the map fuses a cell's estimates
     continuation = ["none", "planes"]      # stereo alone, or also the matched planes' continuation
+    after_failure = ["leave", "retry"]     # a failed fixation's neighbourhood: left like an unproductive one, or not
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -45,14 +46,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "TARGET_CRITERIA", "CONTINUATIONS", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block",
+           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block",
            "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation", "fusion", "continuation")
+                     "estimation", "fusion", "continuation", "after_failure")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -71,18 +72,23 @@ continuation of the planes it matched, matched along each plane
 (``estimate_local_surface(continuation=CONTINUATION_PLANES)``, the surface-smoothness
 criterion of Section 4.1.2)."""
 
+AFTER_FAILURE = ("leave", "retry")
+"""Values of ``after_failure``: a fixation that failed leaves its neighbourhood untried for
+good like an unproductive one ("leave", the loop of the rows before), or only the directions
+it tried ("retry": ``SelectionOptions(failed_radius=exclude_radius)``)."""
+
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
                     "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none"},
+                    "continuation": "none", "after_failure": "leave"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6},
 }
 """Each stage's parameters and their defaults."""
 
-LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation")
+LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -190,6 +196,8 @@ def _check_value(name: str, value, where: str):
             _fail(where, f"fusion must be one of {list(FUSIONS)}, got {value!r}")
     if name == "continuation" and value not in CONTINUATIONS:
         _fail(where, f"continuation must be one of {list(CONTINUATIONS)}, got {value!r}")
+    if name == "after_failure" and value not in AFTER_FAILURE:
+        _fail(where, f"after_failure must be one of {list(AFTER_FAILURE)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

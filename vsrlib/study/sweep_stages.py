@@ -20,7 +20,9 @@ so a row's names are the notebook's ``metrics.json`` names:
   its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2); its
   ``fusion`` parameter how the map fuses a cell's estimates: ``confidence`` or ``inverse_variance``;
   its ``continuation`` parameter ``none`` (the paper's matching) or ``planes`` (also the
-  continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`).
+  continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`); its
+  ``after_failure`` parameter ``leave`` (a failed fixation leaves its neighbourhood like an
+  unproductive one) or ``retry`` (only the directions it tried).
 * ``ablation`` (notebook 07): every single cue beside both integrated maps (paper and
   full-grid mode), and the abstract's claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`).
 
@@ -143,7 +145,7 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     from vsrlib.evaluate.fixation import fixation_metrics
     from vsrlib.evaluate.reconstruction import reconstruction_metrics
     from vsrlib.evaluate.stereo import stereo_metrics
-    from vsrlib.observer.loop import reconstruct
+    from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.observer.select.targets import TargetWeights
     from vsrlib.study.sweep_config import TARGET_CRITERIA
 
@@ -154,8 +156,11 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset",
                       "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
+    selection = SelectionOptions()
+    if task.get("after_failure") == "retry":
+        selection = SelectionOptions(failed_radius=selection.exclude_radius)
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
-                      weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options,
+                      weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, selection=selection,
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
                       progress=False)
     metrics = reconstruction_metrics(world, run)
