@@ -80,6 +80,22 @@ def test_budget_curves_keep_a_stopped_run_at_its_final_coverage():
     assert eb.budget_scene_files(_table(), fixations=4) == {"a": "scenes/a.toml", "b": "scenes/b.toml"}
 
 
+def test_the_retrying_loop_has_its_own_budget_rows_against_the_same_reference():
+    table = pd.concat([_table(), pd.DataFrame([{**_row("a", 0, 4, [0.5, 0.8, 0.95, 0.97], 520),
+                                                "after_failure": "retry"}])], ignore_index=True)
+    leave = eb.budget_rows(table, fixations=4, reference_fixations=2)
+    retry = eb.budget_rows(table, fixations=4, reference_fixations=2, after_failure="retry")
+    assert len(leave) == 3 and list(leave["coverage"])[0] == 0.9                 # the retry row is not among them
+    assert len(retry) == 1 and retry.iloc[0].coverage == 0.97 and retry.iloc[0].same_first_fixations
+    assert retry.iloc[0].extra_frames == 320                                      # against the same 2-fixation row
+    curves = eb.budget_curves(table, fixations=4)
+    assert set(curves["after_failure"]) == {"leave", "retry"}
+    assert curves[(curves["after_failure"] == "retry")]["median"].max() == 0.97
+    fig = plot_budget_curves(curves, reference_fixations=2)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert any(label.startswith("after a failure: retry, median (1 seeds)") for label in labels)
+
+
 def test_budget_refuses_budgets_that_compare_nothing():
     with pytest.raises(ValueError, match=r"fixations \(2\) must exceed reference_fixations \(2\)"):
         eb.budget_rows(_table(), fixations=2, reference_fixations=2)

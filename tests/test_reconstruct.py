@@ -477,3 +477,31 @@ def test_merging_again_with_the_run_filter_gives_back_the_run_map(lab_run):
     assert patch["mean_abs_rel_error"][1] < patch["mean_abs_rel_error"][0]
     with pytest.raises(ValueError, match="strictness must be >= 0.0 and <= 7.0, got -1"):
         filter_options_at(-1)
+
+
+def test_a_failed_fixation_leaves_the_failed_radius_and_an_unproductive_one_the_wide_one():
+    """leave_tried_directions: the default treats a failure as unproductive (the radius the sweep's rows
+    ran with); failed_radius narrows it for failures only, never for a fixation that mapped too little."""
+    from types import SimpleNamespace
+
+    from vsrlib.observer.map.surface_map import SurfaceMap
+    from vsrlib.observer.select.targets import TargetChoice
+
+    def excluded_after(selection, *, failed):
+        surface_map = SurfaceMap()
+        state = rc.ScanState(surface_map=surface_map, searched=np.zeros(surface_map.shape, bool), stereo_f_number=2.8)
+        target, border = np.array([1.0, 0.0, 3.0]), np.array([0.8, 0.0, 3.0])
+        step = rc.FixationStep(k=2, row={"cells_new": 0 if failed else 10}, t0=0.0, frames0=0,
+                               choice=TargetChoice(found=True, reason="", target_home=target,
+                                                   border_point_home=border))
+        step.record = None if failed else SimpleNamespace(success=True, fixation_point_home=target)
+        rc.leave_tried_directions(SimpleNamespace(selection=selection), state, step)
+        return step.row.get("unproductive", False), sorted(set(np.round(state.excluded_radii, 6)))
+
+    wide, tried = rc.DEFAULT_UNPRODUCTIVE_RADIUS_RAD, rc.SelectionOptions().exclude_radius
+    assert excluded_after(rc.SelectionOptions(), failed=True) == (True, [round(tried, 6), round(wide, 6)])
+    retry = rc.SelectionOptions(failed_radius=tried)
+    assert excluded_after(retry, failed=True) == (True, [round(tried, 6)])
+    assert excluded_after(retry, failed=False) == (True, [round(tried, 6), round(wide, 6)])
+    with pytest.raises(ValueError, match="failed_radius must be >= 0.0 and <= 0.785"):
+        rc.SelectionOptions(failed_radius=1.0)

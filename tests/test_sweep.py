@@ -114,7 +114,7 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS}
     assert PAPER_FIXATIONS == STAGE_PARAMETERS["reconstruct"]["fixations"]
     for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance"),
-                        ("continuation", "planes")):
+                        ("continuation", "planes"), ("after_failure", "retry")):
         paper = STAGE_PARAMETERS["reconstruct"][name]
         two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))
         assert two.task_ids[1] == plain.task_ids[0] and two.task_ids[0] not in plain.task_ids
