@@ -11,8 +11,8 @@ from vsrlib.study import cli_reconstruct as cli
 from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
-           "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--step-deg", "--quick",
-           "--no-progress")
+           "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--retry-after-failure",
+           "--step-deg", "--quick", "--no-progress")
 
 
 def test_help_documents_every_option(capsys):
@@ -96,3 +96,26 @@ def test_one_fixation_run_writes_everything(tmp_path, capsys):
     assert m["mean_abs_rel_error"] < 0.0015 and m["gross_error_fraction"] <= 0.001
     assert load_map(out / "surface_map.npz").n_mapped == m["map_cells"] > 1000
     assert "1 fixation(s)" in capsys.readouterr().out
+
+
+def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
+    """--retry-after-failure gives the loop a failed fixation's radius of the tried directions; without it
+    the loop keeps the unproductive radius (failed_radius None)."""
+    from vsrlib.observer import loop
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_reconstruct(device, calibration, **options):
+        seen.append(options["selection"])
+        raise Stop
+
+    monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
+    calibration = cli.DEFAULT_CALIBRATION
+    for flag in ([], ["--retry-after-failure"]):
+        with pytest.raises(Stop):
+            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(calibration), "--no-progress", *flag])
+    assert seen[0].failed_radius is None
+    assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius

@@ -228,6 +228,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="also match the continuation of the planes the seeded matching found, along each plane, "
                         "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
                         "no frame is added)")
+    p.add_argument("--retry-after-failure", action="store_true",
+                   help="a fixation that fails leaves only the directions it tried, not their whole "
+                        "neighbourhood as an unproductive fixation does (the sweep's after_failure = retry)")
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
@@ -333,7 +336,8 @@ def run(args) -> int:
     if calibration is None:
         calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)
     world = VirtualHead(scene, seed=args.seed)
-    selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
+    selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg),
+                                 failed_radius=SelectionOptions().exclude_radius if args.retry_after_failure else None)
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection,
                       stereo_options={"vergence_reset": not args.verged,
