@@ -173,6 +173,26 @@ _DESCRIPTION = (
 _EPILOG = "Exit status: 0 on success, 2 for bad options (nothing is written), 1 if the run fails."
 
 
+def _add_loop_variants(p: argparse.ArgumentParser) -> None:
+    """The loop's variants (the paper's future work and the extensions), each off by default."""
+    p.add_argument("--verged", action="store_true",
+                   help="stereo on the verged pair the fixation registered (the paper's future work, Section "
+                        "6.2) instead of the pair at zero vergence")
+    p.add_argument("--joint", action="store_true",
+                   help="choose the fixation point and the local surface together by the criterion of Section "
+                        "4.2.2 (the paper's future work) instead of fixating, then estimating")
+    p.add_argument("--fusion", choices=FUSIONS, default="confidence",
+                   help="how the map fuses the estimates of a cell: by the merge filter's confidence (default) "
+                        "or by inverse variance, each stereo point carrying its range's standard deviation")
+    p.add_argument("--continuation", action="store_true",
+                   help="also match the continuation of the planes the seeded matching found, along each plane, "
+                        "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
+                        "no frame is added)")
+    p.add_argument("--retry-after-failure", action="store_true",
+                   help="a fixation that fails leaves only the directions it tried, not their whole "
+                        "neighbourhood as an unproductive fixation does (the sweep's after_failure = retry)")
+
+
 def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from vsrlib.observer.loop import MODES
     from vsrlib.observer.select.targets import DEFAULT_K1_PER_M, DEFAULT_K2_PER_RAD, DEFAULT_K3_PER_RAD, DEFAULT_K4
@@ -215,22 +235,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--k6", type=_weight, default=0.0,
                    help="weight of criterion 5 (object boundaries of the map, Section 4.1.2: the nearer side "
                         "first), dimensionless; 0, the default, is the paper's choice")
-    p.add_argument("--verged", action="store_true",
-                   help="stereo on the verged pair the fixation registered (the paper's future work, Section "
-                        "6.2) instead of the pair at zero vergence")
-    p.add_argument("--joint", action="store_true",
-                   help="choose the fixation point and the local surface together by the criterion of Section "
-                        "4.2.2 (the paper's future work) instead of fixating, then estimating")
-    p.add_argument("--fusion", choices=FUSIONS, default="confidence",
-                   help="how the map fuses the estimates of a cell: by the merge filter's confidence (default) "
-                        "or by inverse variance, each stereo point carrying its range's standard deviation")
-    p.add_argument("--continuation", action="store_true",
-                   help="also match the continuation of the planes the seeded matching found, along each plane, "
-                        "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
-                        "no frame is added)")
-    p.add_argument("--retry-after-failure", action="store_true",
-                   help="a fixation that fails leaves only the directions it tried, not their whole "
-                        "neighbourhood as an unproductive fixation does (the sweep's after_failure = retry)")
+    _add_loop_variants(p)
     p.add_argument("--quick", action="store_true",
                    help="quick mode: calibrate with three distances when calibrating, and draw the 3-D view "
                         "with matplotlib instead of pyvista")
