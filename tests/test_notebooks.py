@@ -515,6 +515,7 @@ def _check_budget(m, raw, out):
     import pandas as pd
 
     assert m["budget_fixations"] == 2 and m["reference_fixations"] == 1
+    assert m["budget_retry"] == {}                  # the quick sweep has no row retrying after a failure
     grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
     one, two = (grown[grown["fixations"] == n].iloc[0] for n in (1, 2))
     lab = m["budget"]["lab"]
