@@ -133,8 +133,8 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
         run's; ``coverage_at_reference`` its coverage after ``reference_fixations``,
         ``coverage_reference_run`` the reference row's (NaN where that seed has none);
         ``same_first_fixations`` whether the two agree (they do when both rows were made
-        by the same code: the loop's choices do not depend on its budget; a row made by an
-        earlier version of the code may differ); ``added_coverage`` the long run's
+        by the same code on the same machine: the loop's choices do not depend on its budget;
+        a row made by other code, or on another machine, may differ); ``added_coverage`` the long run's
         coverage minus its own at ``reference_fixations``; ``extra_frames`` the long run's
         frames minus the reference run's, only where the two agree (NaN elsewhere), and
         ``frames_per_added_percent`` those frames over the added coverage in percent of

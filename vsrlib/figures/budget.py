@@ -101,7 +101,7 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
         ax.set_ylim(0, 100)
         ax.set_xticks(np.arange(1, k.max() + 1, 1 if k.max() <= 12 else 2))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="best")
     fig.suptitle(title or "coverage after each fixation of the longer scan")
     fig.tight_layout()
     return fig
