@@ -18,16 +18,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from vsrlib.figures.tables import check_table
+
 __all__ = ["plot_budget_curves", "plot_coverage_loss"]
-
-
-def _check_table(name: str, table, need: list, source: str) -> None:
-    """A non-empty DataFrame with the columns ``need``, else a ValueError naming it and its source."""
-    if not isinstance(table, pd.DataFrame) or not len(table):
-        raise ValueError(f"{name} must be a non-empty table from {source}")
-    missing = [c for c in need if c not in table.columns]
-    if missing:
-        raise ValueError(f"{name} lacks the column(s) {missing}")
 
 
 def _panels(n: int, *, width: float = 4.2, height: float = 3.2):
@@ -68,7 +61,7 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
     ValueError
         ``curves`` is empty or lacks a column.
     """
-    _check_table("curves", curves, ["scene", "fixation", "median", "low", "high", "seeds"],
+    check_table("curves", curves, ["scene", "fixation", "median", "low", "high", "seeds"],
                  "vsrlib.evaluate.budget.budget_curves")
     scenes = list(dict.fromkeys(curves["scene"]))
     fig, axes = _panels(len(scenes))
@@ -130,7 +123,7 @@ def plot_coverage_loss(losses: pd.DataFrame, *, top: int = 5, title: str = ""):
     ValueError
         ``losses`` is empty or lacks a column, or ``top`` is not a positive integer.
     """
-    _check_table("losses", losses, ["scene", "object", "field_share", "covered_share", "lost_share"],
+    check_table("losses", losses, ["scene", "object", "field_share", "covered_share", "lost_share"],
                  "vsrlib.evaluate.field_composition.coverage_loss")
     if isinstance(top, bool) or not isinstance(top, int) or top < 1:
         raise ValueError(f"top must be a positive integer, got {top!r}")

@@ -20,6 +20,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from vsrlib.figures.tables import check_table
+
 __all__ = ["VARIANT_PANELS", "plot_variant_summary", "plot_coverage_curves"]
 
 VARIANT_PANELS = (
@@ -29,15 +31,6 @@ VARIANT_PANELS = (
     ("frames_per_fixation", "frames per fixation", 1.0),
 )
 """(column, axis label, scale) of the panels of :func:`plot_variant_summary`."""
-
-
-def _check_table(name: str, table, need: list, source: str) -> None:
-    """A non-empty DataFrame with the columns ``need``, else a ValueError naming it and its source."""
-    if not isinstance(table, pd.DataFrame) or not len(table):
-        raise ValueError(f"{name} must be a non-empty table from vsrlib.evaluate.variants.{source}")
-    missing = [c for c in need if c not in table.columns]
-    if missing:
-        raise ValueError(f"{name} lacks the column(s) {missing}")
 
 
 def plot_variant_summary(summary: pd.DataFrame, *, title: str = ""):
@@ -61,8 +54,8 @@ def plot_variant_summary(summary: pd.DataFrame, *, title: str = ""):
     ValueError
         ``summary`` is empty or lacks a column.
     """
-    _check_table("summary", summary, ["scene", "value", "seeds", *(c for c, _, _ in VARIANT_PANELS)],
-                 "variant_summary")
+    check_table("summary", summary, ["scene", "value", "seeds", *(c for c, _, _ in VARIANT_PANELS)],
+                "vsrlib.evaluate.variants.variant_summary")
     scenes = list(dict.fromkeys(summary["scene"]))
     values = list(dict.fromkeys(summary["value"]))
     width = 0.8 / len(values)
@@ -103,7 +96,8 @@ def plot_coverage_curves(curves: pd.DataFrame, *, title: str = ""):
     ValueError
         ``curves`` is empty or lacks a column.
     """
-    _check_table("curves", curves, ["scene", "value", "fixation", "coverage", "seeds"], "coverage_curves")
+    check_table("curves", curves, ["scene", "value", "fixation", "coverage", "seeds"],
+                "vsrlib.evaluate.variants.coverage_curves")
     scenes = list(dict.fromkeys(curves["scene"]))
     columns = min(len(scenes), 3)
     rows_n = -(-len(scenes) // columns)
