@@ -36,7 +36,8 @@ def _table():
     one seed that never reaches 85 %. Noise: the continuation-free rows, which the budget never reads."""
     return pd.DataFrame([
         _row("a", 0, 2, [0.5, 0.8], 200), _row("a", 0, 4, [0.5, 0.8, 0.88, 0.9], 500),
-        _row("a", 1, 2, [0.5, 0.81], 210), _row("a", 1, 4, [0.5, 0.79, 0.92], 400, stop="the reachable field is mapped"),
+        _row("a", 1, 2, [0.5, 0.81], 210),
+        _row("a", 1, 4, [0.5, 0.79, 0.92], 400, stop="the reachable field is mapped"),
         _row("b", 0, 2, [0.3, 0.5], 200), _row("b", 0, 4, [0.3, 0.5, 0.6, 0.6], 480, error=9e-4),
         _row("a", 0, 2, [0.4, 0.7], 200, continuation="none"),
     ])

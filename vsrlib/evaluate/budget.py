@@ -8,7 +8,8 @@ rows of the same scene, seed and variant; this module pairs them:
 
 * :func:`budget_rows`: per scene and seed, the coverage after the reference budget
   (read from the long run's own curve, and checked against the short run's row: the
-  loop's choices do not depend on the budget, so the first fixations must agree), the
+  loop's choices do not depend on the budget, so the two agree when the same code on the
+  same machine made them), the
   coverage at the end of the long run, when the loop stopped and why, the frames the
   extra fixations grabbed (long run's frames minus the short run's) and the frames per
   added percent of the field, and the fixation at which each bound was first reached;
@@ -86,7 +87,8 @@ def bound_name(bound: float) -> str:
     return f"fixations_to_{_percent(bound)}"
 
 
-def _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure="leave") -> pd.DataFrame:
+def _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure="leave"):
+    """The reconstruct rows of one budget (fixations asked) and loop variant."""
     rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
                        continuation=continuation, after_failure=after_failure)
     return rows[rows["fixations"] == fixations]
@@ -96,7 +98,7 @@ def budget_scene_files(table: pd.DataFrame, *, fixations: int = 12, mode: str = 
                        continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
                        after_failure: str = "leave") -> dict:
     """``{scene name: scene file as the table names it}`` of the long runs, in the table's order."""
-    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
     return dict(zip(picked["scene_name"], picked["scene"]))
 
 
@@ -133,18 +135,18 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
         run's; ``coverage_at_reference`` its coverage after ``reference_fixations``,
         ``coverage_reference_run`` the reference row's (NaN where that seed has none);
         ``same_first_fixations`` whether the two agree (they do when both rows were made
-        by the same code on the same machine: the loop's choices do not depend on its budget;
-        a row made by other code, or on another machine, may differ); ``added_coverage`` the long run's
-        coverage minus its own at ``reference_fixations``; ``extra_frames`` the long run's
-        frames minus the reference run's, only where the two agree (NaN elsewhere), and
-        ``frames_per_added_percent`` those frames over the added coverage in percent of
-        the field (NaN where nothing was added). Empty (with these columns) when the
-        table has no long row.
+        by the same code on the same machine: the loop's choices do not depend on its
+        budget; a row made by other code, or on another machine, may differ);
+        ``added_coverage`` the long run's coverage minus its own at ``reference_fixations``;
+        ``extra_frames`` the long run's frames minus the reference run's, only where the
+        two agree (NaN elsewhere), and ``frames_per_added_percent`` those frames over the
+        added coverage in percent of the field (NaN where nothing was added). Empty (with
+        these columns) when the table has no long row.
     """
     _check_budget(fixations, reference_fixations)
     bounds = _check_bounds(bounds)
-    long_rows = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
-    ref_rows = _long_rows(table, reference_fixations, mode, continuation, noise_sigma, quick)
+    long_rows = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    ref_rows = _rows_of_budget(table, reference_fixations, mode, continuation, noise_sigma, quick)
     records = []
     scene_order = {name: k for k, name in enumerate(dict.fromkeys(long_rows["scene_name"]))}
     ordered = long_rows.assign(_scene=long_rows["scene_name"].map(scene_order)).sort_values(["_scene", "seed"],
@@ -168,7 +170,8 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
             "coverage": cov, "added_coverage": added, "frames_reference_run": ref_frames, "frames": frames,
             "extra_frames": extra,
             "frames_per_added_percent": extra / (100 * added) if added > 0 and math.isfinite(extra) else math.nan,
-            **{c: _number(row.get(c)) for c in ("field_mean_abs_rel_error", "field_gross_error_fraction", "mapped_fraction")},
+            **{c: _number(row.get(c))
+               for c in ("field_mean_abs_rel_error", "field_gross_error_fraction", "mapped_fraction")},
             **{bound_name(b): fixations_to_reach(curve, b) for b in bounds}})
     columns = list(BUDGET_COLUMNS) + [bound_name(b) for b in bounds]
     frame = pd.DataFrame(records, columns=columns)
@@ -244,7 +247,7 @@ def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full
     loops = [after_failure] if isinstance(after_failure, str) else list(after_failure)
     records = []
     for loop in loops:
-        picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, loop)
+        picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, loop)
         for scene in dict.fromkeys(picked["scene_name"]):
             curves = [_curve(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
             curves = [c for c in curves if c]
@@ -278,7 +281,7 @@ def budget_object_coverage(table: pd.DataFrame, *, fixations: int = 12, mode: st
         ``{scene: {object: median of coverage_by_object.<object> (0..1)}}``, for the
         objects with a figure (an object with no direction in the field has none).
     """
-    picked = _long_rows(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
     prefix = "coverage_by_object."
     out = {}
     for scene in dict.fromkeys(picked["scene_name"]):

@@ -1029,7 +1029,9 @@ def leave_tried_directions(settings: RunSettings, state: ScanState, step: Fixati
     fixated. An unproductive fixation (fewer than ``min_new_cells`` new cells, or none)
     shows that the map's border does not extend there, so the neighbourhood of its
     border point and target is left for good and the scan moves on outward ("incrementally
-    building up the global surface map").
+    building up the global surface map"). A failed fixation counts as unproductive; with
+    ``SelectionOptions.failed_radius`` it leaves that radius instead (a failure says nothing
+    of the border).
 
     Parameters
     ----------

@@ -46,8 +46,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SweepConfigError", "SweepConfig", "load_sweep_config", "expand_block",
-           "task_id", "complete_task"]
+           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SweepConfigError", "SweepConfig", "load_sweep_config",
+           "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
