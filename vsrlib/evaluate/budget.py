@@ -30,14 +30,13 @@ References
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pandas as pd
 
 from vsrlib.evaluate.sweep_summary import PAPER_FIXATIONS, _median, _number, _numbers, select_rows, tidy_table
-from vsrlib.evaluate.variants import fixations_to_reach
+from vsrlib.evaluate.variants import coverage_list, fixations_to_reach
 
 __all__ = ["BUDGET_COLUMNS", "bound_name", "budget_rows", "budget_summary", "budget_curves", "budget_object_coverage",
            "budget_scene_files", "budget_metrics"]
@@ -51,14 +50,6 @@ BUDGET_COLUMNS = ("scene", "seed", "fixations_run", "stop_reason", "coverage_ref
 _AGREE = 1e-9
 """Two coverages of the same fixation agree when they differ by less than this (they are
 computed by the same code on the same map, so they agree exactly when the runs do)."""
-
-
-def _curve(value) -> list:
-    if isinstance(value, str):
-        return [float(c) for c in json.loads(value)]
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return []
-    return [float(c) for c in value]
 
 
 def _check_budget(fixations, reference_fixations) -> None:
@@ -152,7 +143,7 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
     ordered = long_rows.assign(_scene=long_rows["scene_name"].map(scene_order)).sort_values(["_scene", "seed"],
                                                                                             kind="stable")
     for _, row in ordered.iterrows():
-        curve = _curve(row.get("coverage_by_fixation"))
+        curve = coverage_list(row.get("coverage_by_fixation"))
         ref = ref_rows[(ref_rows["scene_name"] == row["scene_name"]) & (ref_rows["seed"] == row["seed"])]
         ref_cov = float(_numbers(ref, "coverage")[0]) if len(ref) else math.nan
         ref_frames = float(_numbers(ref, "frames")[0]) if len(ref) else math.nan
@@ -249,7 +240,7 @@ def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full
     for loop in loops:
         picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, loop)
         for scene in dict.fromkeys(picked["scene_name"]):
-            curves = [_curve(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
+            curves = [coverage_list(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
             curves = [c for c in curves if c]
             for k in range(max((len(c) for c in curves), default=0)):
                 # a run that stopped early (the reachable field mapped) keeps its last map

@@ -33,7 +33,7 @@ import pandas as pd
 from vsrlib.evaluate.reconstruction import reconstruction_metrics
 from vsrlib.evaluate.sweep_summary import VARIANT_DEFAULTS, _median, _numbers, select_rows, tidy_table
 
-__all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "variant_summary", "coverage_curves"]
+__all__ = ["RUN_FIGURES", "run_summary", "fixations_to_reach", "coverage_list", "variant_summary", "coverage_curves"]
 
 RUN_FIGURES = ("fixations", "successful_fixations", "frames", "frames_per_fixation", "frames_stereo_per_fixation",
                "coverage", "mapped_fraction", "field_mean_abs_rel_error", "field_gross_error_fraction")
@@ -111,14 +111,17 @@ def _group_figures(rows: pd.DataFrame) -> dict:
             "frames_per_fixation": _median(_numbers(rows, "frames") / fixations)}
 
 
+def coverage_list(value) -> list:
+    """A row's ``coverage_by_fixation`` as floats (the table holds it as JSON text; blank: [])."""
+    if isinstance(value, str):
+        return [float(c) for c in json.loads(value)]
+    return [] if value is None or (isinstance(value, float) and math.isnan(value)) else [float(c) for c in value]
+
+
 def _coverage_lists(rows: pd.DataFrame) -> pd.Series:
-    """Each row's coverage after each fixation (the table holds it as JSON text), by seed."""
-    def parse(value):
-        if isinstance(value, str):
-            return [float(c) for c in json.loads(value)]
-        return [] if value is None or (isinstance(value, float) and math.isnan(value)) else list(value)
+    """Each row's coverage after each fixation, by seed."""
     column = rows["coverage_by_fixation"] if "coverage_by_fixation" in rows else pd.Series([[]] * len(rows))
-    return pd.Series([parse(v) for v in column], index=rows["seed"].to_numpy())
+    return pd.Series([coverage_list(v) for v in column], index=rows["seed"].to_numpy())
 
 
 def _reaching(ref: pd.DataFrame, var: pd.DataFrame) -> dict:

@@ -62,7 +62,7 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
         ``curves`` is empty or lacks a column.
     """
     check_table("curves", curves, ["scene", "fixation", "median", "low", "high", "seeds"],
-                 "vsrlib.evaluate.budget.budget_curves")
+                "vsrlib.evaluate.budget.budget_curves")
     scenes = list(dict.fromkeys(curves["scene"]))
     fig, axes = _panels(len(scenes))
     loops = list(dict.fromkeys(curves["after_failure"])) if "after_failure" in curves else [None]
@@ -124,7 +124,7 @@ def plot_coverage_loss(losses: pd.DataFrame, *, top: int = 5, title: str = ""):
         ``losses`` is empty or lacks a column, or ``top`` is not a positive integer.
     """
     check_table("losses", losses, ["scene", "object", "field_share", "covered_share", "lost_share"],
-                 "vsrlib.evaluate.field_composition.coverage_loss")
+                "vsrlib.evaluate.field_composition.coverage_loss")
     if isinstance(top, bool) or not isinstance(top, int) or top < 1:
         raise ValueError(f"top must be a positive integer, got {top!r}")
     scenes = list(dict.fromkeys(losses["scene"]))

@@ -318,6 +318,11 @@ class SelectionOptions:
         return replace(self, step=DEFAULT_STEPS_RAD[mode] if self.step is None else self.step,
                        unmapped_per=DEFAULT_UNMAPPED_PER[mode] if self.unmapped_per is None else self.unmapped_per)
 
+    def retrying_after_failure(self) -> "SelectionOptions":
+        """These options with a failed fixation leaving only the directions it tried
+        (``failed_radius = exclude_radius``; the sweep's ``after_failure = "retry"``)."""
+        return replace(self, failed_radius=self.exclude_radius)
+
 
 def field_mapped_fraction(surface_map: SurfaceMap, field=FIELD_OF_INTEREST_RAD) -> float:
     """Share of the map's cells inside ``field`` that hold an estimate (the observer's view).

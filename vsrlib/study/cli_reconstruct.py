@@ -341,8 +341,9 @@ def run(args) -> int:
     if calibration is None:
         calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)
     world = VirtualHead(scene, seed=args.seed)
-    selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg),
-                                 failed_radius=SelectionOptions().exclude_radius if args.retry_after_failure else None)
+    selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
+    if args.retry_after_failure:
+        selection = selection.retrying_after_failure()
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection,
                       stereo_options={"vergence_reset": not args.verged,

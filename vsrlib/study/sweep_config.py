@@ -75,7 +75,7 @@ criterion of Section 4.1.2)."""
 AFTER_FAILURE = ("leave", "retry")
 """Values of ``after_failure``: a fixation that failed leaves its neighbourhood untried for
 good like an unproductive one ("leave", the loop of the rows before), or only the directions
-it tried ("retry": ``SelectionOptions(failed_radius=exclude_radius)``)."""
+it tried ("retry": ``SelectionOptions().retrying_after_failure()``)."""
 
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {

@@ -158,7 +158,7 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     selection = SelectionOptions()
     if task.get("after_failure") == "retry":
-        selection = SelectionOptions(failed_radius=selection.exclude_radius)
+        selection = selection.retrying_after_failure()
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, selection=selection,
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
