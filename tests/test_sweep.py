@@ -111,8 +111,22 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     # are the sweep's defaults
     from vsrlib.evaluate.sweep_summary import PAPER_FIXATIONS, VARIANT_DEFAULTS
     from vsrlib.study.sweep_config import LATER_PARAMETERS
-    assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS}
+    assert VARIANT_DEFAULTS == {name: STAGE_PARAMETERS["reconstruct"][name] for name in LATER_PARAMETERS
+                                if name in STAGE_PARAMETERS["reconstruct"]}
     assert PAPER_FIXATIONS == STAGE_PARAMETERS["reconstruct"]["fixations"]
+    # the ablation's scan: the old ablation rows ran on the paper-mode scan and keep their ids
+    ablation = '[[grid]]\nstage = "ablation"\nscene = "%s"\n' % (REPO / "scenes" / "lab.toml")
+    old_ablation = load_sweep_config(_config(tmp_path, ablation, name="a0"))
+    scans = load_sweep_config(_config(tmp_path, ablation + 'scan = ["full", "paper"]\n', name="a1"))
+    assert scans.task_ids[1] == old_ablation.task_ids[0] and scans.task_ids[0] not in old_ablation.task_ids
+    assert complete_task({k: v for k, v in old_ablation.tasks[0].items() if k != "scan"})["scan"] == "paper"
+    from vsrlib.observer.ablation import SCANS
+    from vsrlib.study.sweep_config import SCANS as SWEEP_SCANS
+    assert SWEEP_SCANS == SCANS
+    with pytest.raises(SweepConfigError, match="scan must be one of"):
+        load_sweep_config(_config(tmp_path, ablation + 'scan = "wide"\n', name="a2"))
+    with pytest.raises(SweepConfigError, match="takes .* not \\['scan'\\]"):
+        load_sweep_config(_config(tmp_path, block + 'scan = "full"\n', name="a3"))
     for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance"),
                         ("continuation", "planes"), ("after_failure", "retry")):
         paper = STAGE_PARAMETERS["reconstruct"][name]

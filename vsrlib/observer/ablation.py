@@ -63,6 +63,14 @@ are its own -- and builds its own map from one cue only:
 ``integrated_full_grid``
     Optionally, the same loop with every confident focus cell seeding stereo (an
     extension). It makes its own scan; the single-cue methods follow the paper-mode scan.
+``integrated_full``
+    The integrated full mode: the full-grid loop with surface continuation
+    (``stereo_options['continuation'] = CONTINUATION_PLANES``), the best loop of the
+    extensions. With ``scan='full'`` it makes the scan and every single cue revisits
+    *its* head states, so the map is compared with its components on the views it chose
+    itself (on the paper-mode scan the single cues see the few, clustered views of paper
+    mode, where several views of one surface average its noise, and the full-grid map
+    would be scored against views it never took).
 
 The single-cue methods are given the scan for free: their frames do not include the
 target selection and fixation that chose the head states. That favours them, so the
@@ -93,6 +101,7 @@ from vsrlib.observer.cues.calibration import LensCalibration
 from vsrlib.common.head import BASELINE_M, HeadState, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
 from vsrlib.observer.loop import Reconstruction, reconstruct
+from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
 from vsrlib.observer.estimate.merge_filter import MergeFilterOptions, patch_from_local_surface
 from vsrlib.observer.estimate.stereo import estimate_local_surface
 from vsrlib.observer.map.patch import SurfacePatch, patch_from_camera_points
@@ -101,11 +110,11 @@ from vsrlib.observer.map.surface_map import SurfaceMap
 __all__ = [
     "METHODS", "SINGLE_CUE_METHODS", "DEFAULT_METHODS", "METHOD_CUES", "METHOD_DESCRIPTIONS", "ScanStep", "Scan",
     "MethodRun", "Ablation", "focus_grid_points", "scan_focus_only", "scan_vergence_only", "scan_stereo_only",
-    "run_integrated", "run_methods",
+    "SCANS", "SCAN_METHODS", "run_integrated", "run_integrated_full", "run_methods",
 ]
 
 METHODS = ("focus_only", "focus_only_fine", "vergence_only", "stereo_frontal", "stereo_uniform", "integrated",
-           "integrated_full_grid")
+           "integrated_full_grid", "integrated_full")
 """Every method :func:`run_methods` knows, in table order."""
 
 SINGLE_CUE_METHODS = ("focus_only", "focus_only_fine", "vergence_only", "stereo_frontal", "stereo_uniform")
@@ -115,9 +124,16 @@ DEFAULT_METHODS = ("focus_only", "focus_only_fine", "vergence_only", "stereo_fro
                    "integrated")
 """The methods run by default (the full-grid extension is opt-in: it doubles the run time)."""
 
+SCANS = ("paper", "full")
+"""Which integrated run fixes the scan the single cues revisit: paper mode (``'integrated'``)
+or the integrated full mode (``'integrated_full'``: full grid with surface continuation)."""
+
+SCAN_METHODS = {"paper": ("integrated", "integrated_full_grid"), "full": ("integrated_full",)}
+"""The integrated methods each scan allows (the first makes the scan)."""
+
 METHOD_CUES = {"focus_only": "focus", "focus_only_fine": "focus", "vergence_only": "vergence",
                "stereo_frontal": "stereo", "stereo_uniform": "stereo", "integrated": "integrated",
-               "integrated_full_grid": "integrated"}
+               "integrated_full_grid": "integrated", "integrated_full": "integrated"}
 """The cue each method uses."""
 
 METHOD_DESCRIPTIONS = {
@@ -128,6 +144,7 @@ METHOD_DESCRIPTIONS = {
     "stereo_uniform": "seeded stereo at each stereo head state, one disparity guess over the whole image",
     "integrated": "the surface-reconstruction algorithm of Section 5 (paper mode)",
     "integrated_full_grid": "the same loop, every confident focus cell seeding stereo (extension)",
+    "integrated_full": "the integrated full mode: full grid with surface continuation, on its own scan (extension)",
 }
 """One line per method, for tables and figures."""
 
@@ -600,7 +617,7 @@ def scan_stereo_only(device, calibration: LensCalibration, scan: Scan, *, seedin
 
 
 def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, mode: str = "paper",
-                   **options) -> tuple[MethodRun, Reconstruction]:
+                   method: str | None = None, **options) -> tuple[MethodRun, Reconstruction]:
     """The integrated system on a fresh device: :func:`vsrlib.observer.loop.reconstruct`.
 
     Parameters
@@ -609,6 +626,8 @@ def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, 
     calibration : LensCalibration
     fixations : int
     mode : {'paper', 'full_grid'}
+    method : str, optional
+        The run's name; default 'integrated' (paper mode) or 'integrated_full_grid'.
     **options
         Further options of :func:`~vsrlib.observer.loop.reconstruct` (``progress`` defaults
         to False).
@@ -616,14 +635,14 @@ def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, 
     Returns
     -------
     run : MethodRun
-        'integrated' (paper mode) or 'integrated_full_grid'.
     reconstruction : Reconstruction
     """
     calibration = _check_calibration(calibration)
     options.setdefault("progress", False)
     t0, frames0 = time.perf_counter(), device.frames_grabbed
     rec = reconstruct(device, calibration, fixations=fixations, mode=mode, **options)
-    method = "integrated" if mode == "paper" else "integrated_full_grid"
+    if method is None:
+        method = "integrated" if mode == "paper" else "integrated_full_grid"
     surface_map = rec.map if rec.map is not None else SurfaceMap()
     points = int(rec.log["patch_points"].sum()) if len(rec.log) else 0
     patches = int((rec.log["patch_points"] > 0).sum()) if len(rec.log) else 0
@@ -633,6 +652,24 @@ def run_integrated(device, calibration: LensCalibration, *, fixations: int = 6, 
                     patches=patches, parameters={"fixations": int(fixations), "mode": mode},
                     products=list(rec.surfaces), fixation_points_home=P[np.all(np.isfinite(P), axis=1)])
     return run, rec
+
+
+def run_integrated_full(device, calibration: LensCalibration, *, fixations: int = 6,
+                        **options) -> tuple[MethodRun, Reconstruction]:
+    """The integrated full mode: the full-grid loop with surface continuation ('integrated_full').
+
+    ``options`` as :func:`run_integrated`; ``stereo_options['continuation']`` is set to
+    :data:`~vsrlib.observer.estimate.continuation.CONTINUATION_PLANES`.
+
+    References
+    ----------
+    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Sections 4.1.2 (criterion 4, surface
+       smoothness) and 5.
+    """
+    options = dict(options)
+    options["stereo_options"] = {**(options.get("stereo_options") or {}), "continuation": CONTINUATION_PLANES}
+    return run_integrated(device, calibration, fixations=fixations, mode="full_grid", method="integrated_full",
+                          **options)
 
 
 # ------------------------------------------------------------------------------ all
@@ -645,10 +682,12 @@ class Ablation:
     runs : dict of str -> MethodRun
         In the order of :data:`METHODS`.
     scan : Scan
-        The head states the single-cue methods revisited (from the paper-mode run).
+        The head states the single-cue methods revisited (from the run that made the scan).
     reconstruction : Reconstruction
-        The integrated (paper-mode) run that made the scan.
+        The integrated run that made the scan: paper mode, or the integrated full mode
+        (``parameters['scan']``).
     reconstruction_full_grid : Reconstruction or None
+        The full-grid run of the paper scan (method 'integrated_full_grid'), when it ran.
     parameters : dict
     """
 
@@ -664,10 +703,40 @@ class Ablation:
         return {name: run.surface_map for name, run in self.runs.items()}
 
 
+def _check_scan_methods(scan: str, methods: tuple) -> None:
+    if scan not in SCANS:
+        raise ValueError(f"scan must be one of {SCANS}, got {scan!r}")
+    other = [m for m in methods if m not in SINGLE_CUE_METHODS and m not in SCAN_METHODS[scan]]
+    if other:
+        raise ValueError(f"method(s) {other} do not run on the {scan!r} scan (it allows the single cues and "
+                         f"{list(SCAN_METHODS[scan])})")
+
+
+def _scan_run(new_device, calibration, scan: str, fixations: int, options: dict):
+    """The integrated run that fixes the scan: paper mode, or the integrated full mode."""
+    if scan == "paper":
+        return run_integrated(new_device("integrated"), calibration, fixations=fixations, mode="paper", **options)
+    return run_integrated_full(new_device("integrated_full"), calibration, fixations=fixations, **options)
+
+
+def _single_cue(name: str, device, calibration, scan: Scan, template, settings: dict) -> MethodRun:
+    """One single-cue method over the scan (``settings``: the options of :func:`run_methods`)."""
+    if name in ("focus_only", "focus_only_fine"):
+        grid = (10, 10) if name == "focus_only" else settings["fine_grid"]
+        return scan_focus_only(device, calibration, scan, grid=grid, f_number=settings["focus_f_number"],
+                               surface_map=template, method=name)
+    if name == "vergence_only":
+        return scan_vergence_only(device, scan, surface_map=template)
+    return scan_stereo_only(device, calibration, scan, seeding=name.split("_", 1)[1],
+                            frontal_depth_m=settings["frontal_depth_m"],
+                            uniform_disparity_px=settings["uniform_disparity_px"], half_width=settings["half_width"],
+                            merge_filter=settings["merge_filter"], surface_map=template)
+
+
 def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations: int = 6,
                 methods=DEFAULT_METHODS, fine_grid=(32, 32), focus_f_number: float | None = None,
                 frontal_depth_m: float = 2.9, uniform_disparity_px: float | None = None,
-                reconstruct_options: dict | None = None, progress: bool = False) -> Ablation:
+                reconstruct_options: dict | None = None, scan: str = "paper", progress: bool = False) -> Ablation:
     """Run the integrated system, then every requested single cue over its scan.
 
     Parameters
@@ -680,8 +749,9 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
     fixations : int
         Fixations of the integrated run (the paper's six).
     methods : sequence of str
-        From :data:`METHODS`; the paper-mode integrated run is always made (it fixes the
-        scan) and reported only if 'integrated' is listed.
+        From :data:`METHODS`: the single cues and the integrated methods the scan allows
+        (:data:`SCAN_METHODS`). The run that fixes the scan is always made and reported
+        only if listed.
     fine_grid : (int, int)
         The grid of 'focus_only_fine'.
     focus_f_number : float, optional
@@ -692,9 +762,12 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
         The guess of 'stereo_uniform' (default: the disparity of the first fixation's
         depth, see :func:`scan_stereo_only`).
     reconstruct_options : dict, optional
-        Further options of :func:`vsrlib.observer.loop.reconstruct` for both integrated runs
+        Further options of :func:`vsrlib.observer.loop.reconstruct` for the integrated runs
         (e.g. ``weights``, ``selection``, ``merge_filter``; the single-cue stereo runs use
         the same ``merge_filter``).
+    scan : {'paper', 'full'}
+        The run whose head states the single cues revisit: paper mode ('integrated') or
+        the integrated full mode ('integrated_full', :func:`run_integrated_full`).
     progress : bool
         Print one line per method (on stderr).
 
@@ -707,54 +780,40 @@ def run_methods(new_device: Callable, calibration: LensCalibration, *, fixations
                         f"got {type(new_device).__name__}")
     calibration = _check_calibration(calibration)
     methods = _check_methods(methods)
-    fine_grid = _check_grid("fine_grid", fine_grid)
+    _check_scan_methods(scan, methods)
     options = dict(reconstruct_options or {})
     for key in ("fixations", "mode"):
         if key in options:
             raise ValueError(f"reconstruct_options must not set {key!r}: run_methods sets it")
-    stereo_options = options.get("stereo_options") or {}
-    half_width = int(stereo_options.get("half_width", 6))
-    # the single-cue stereo runs filter as the integrated ones do
-    merge_filter = options.get("merge_filter")
+    settings = {"fine_grid": _check_grid("fine_grid", fine_grid), "focus_f_number": focus_f_number,
+                "frontal_depth_m": frontal_depth_m, "uniform_disparity_px": uniform_disparity_px,
+                # the single-cue stereo runs search and filter as the integrated ones do
+                "half_width": int((options.get("stereo_options") or {}).get("half_width", 6)),
+                "merge_filter": options.get("merge_filter")}
 
     def say(name, run):
         if progress:
             print(f"ablation: {name:22s} {run.frames:5d} frames {run.seconds:6.1f} s {run.points:8d} points",
                   file=sys.stderr, flush=True)
 
-    runs = {}
-    rec_full = None
-    integrated, rec = run_integrated(new_device("integrated"), calibration, fixations=fixations, mode="paper",
-                                     **options)
-    say("integrated", integrated)
-    scan = Scan.from_reconstruction(rec)
-    template = rec.map
+    first, rec = _scan_run(new_device, calibration, scan, fixations, options)
+    say(first.method, first)
+    steps, runs, rec_full = Scan.from_reconstruction(rec), {}, None
     for name in methods:
-        if name == "integrated":
-            runs[name] = integrated
-            continue
-        if name == "integrated_full_grid":
+        if name == first.method:
+            run = first
+        elif name == "integrated_full_grid":
             run, rec_full = run_integrated(new_device(name), calibration, fixations=fixations, mode="full_grid",
                                            **options)
-        elif name == "focus_only":
-            run = scan_focus_only(new_device(name), calibration, scan, grid=(10, 10), f_number=focus_f_number,
-                                  surface_map=template, method=name)
-        elif name == "focus_only_fine":
-            run = scan_focus_only(new_device(name), calibration, scan, grid=fine_grid, f_number=focus_f_number,
-                                  surface_map=template, method=name)
-        elif name == "vergence_only":
-            run = scan_vergence_only(new_device(name), scan, surface_map=template)
         else:
-            run = scan_stereo_only(new_device(name), calibration, scan, seeding=name.split("_", 1)[1],
-                                   frontal_depth_m=frontal_depth_m, uniform_disparity_px=uniform_disparity_px,
-                                   half_width=half_width, merge_filter=merge_filter, surface_map=template)
+            run = _single_cue(name, new_device(name), calibration, steps, rec.map, settings)
         runs[name] = run
-        say(name, run)
-    parameters = {"fixations": int(fixations), "methods": list(methods), "fine_grid": list(fine_grid),
+        if run is not first:
+            say(name, run)
+    parameters = {"fixations": int(fixations), "methods": list(methods), "fine_grid": list(settings["fine_grid"]),
                   "focus_f_number": focus_f_number, "frontal_depth_m": float(frontal_depth_m),
                   "uniform_disparity_px": runs["stereo_uniform"].parameters["uniform_disparity_px"]
                   if "stereo_uniform" in runs else uniform_disparity_px,
-                  "scan_steps": len(scan), "reconstruct_options": options}
-    return Ablation(runs=runs, scan=scan, reconstruction=rec,
-                    reconstruction_full_grid=rec_full,
+                  "scan": scan, "scan_steps": len(steps), "reconstruct_options": options}
+    return Ablation(runs=runs, scan=steps, reconstruction=rec, reconstruction_full_grid=rec_full,
                     parameters=parameters)

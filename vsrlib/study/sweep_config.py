@@ -23,6 +23,7 @@ product of its lists::
     fusion = ["confidence", "inverse_variance"]   # how the map fuses a cell's estimates
     continuation = ["none", "planes"]      # stereo alone, or also the matched planes' continuation
     after_failure = ["leave", "retry"]     # a failed fixation's neighbourhood: left like an unproductive one, or not
+    scan = ["paper", "full"]               # ablation: the scan the single cues revisit (paper mode, the full mode)
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -46,14 +47,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SweepConfigError", "SweepConfig", "load_sweep_config",
+           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "SweepConfigError", "SweepConfig", "load_sweep_config",
            "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation", "fusion", "continuation", "after_failure")
+                     "estimation", "fusion", "continuation", "after_failure", "scan")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -77,6 +78,12 @@ AFTER_FAILURE = ("leave", "retry")
 good like an unproductive one ("leave", the loop of the rows before), or only the directions
 it tried ("retry": ``SelectionOptions().retrying_after_failure()``)."""
 
+SCANS = ("paper", "full")
+"""Values of the ablation's ``scan``: the single cues revisit the paper-mode run's head states
+(both integrated maps of the first rows) or those of the integrated full mode (full grid with
+surface continuation, :func:`vsrlib.observer.ablation.run_integrated_full`), compared with it.
+(The same as ``vsrlib.observer.ablation.SCANS``; the tests check that they agree.)"""
+
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
@@ -84,11 +91,11 @@ STAGE_PARAMETERS = {
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
                     "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
                     "continuation": "none", "after_failure": "leave"},
-    "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6},
+    "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6, "scan": "paper"},
 }
 """Each stage's parameters and their defaults."""
 
-LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure")
+LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure", "scan")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -198,6 +205,8 @@ def _check_value(name: str, value, where: str):
         _fail(where, f"continuation must be one of {list(CONTINUATIONS)}, got {value!r}")
     if name == "after_failure" and value not in AFTER_FAILURE:
         _fail(where, f"after_failure must be one of {list(AFTER_FAILURE)}, got {value!r}")
+    if name == "scan" and value not in SCANS:
+        _fail(where, f"scan must be one of {list(SCANS)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

@@ -173,16 +173,22 @@ def _reconstruct(task: dict, payload: dict) -> dict:
 
 def _ablation(task: dict, payload: dict) -> dict:
     from vsrlib.evaluate.ablation import ablation_claim, ablation_metrics, paired_errors, run_ablation
-    from vsrlib.observer.ablation import METHODS
+    from vsrlib.observer.ablation import SCAN_METHODS, SINGLE_CUE_METHODS
 
     scene, _, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
-    # every method, the full-grid map too: the claim is checked for both integrated maps
+    scan = task.get("scan") or "paper"
+    # every method the scan allows (on the paper scan the full-grid map too: the claim is
+    # checked for every integrated map)
+    maps = SCAN_METHODS[scan]
     table, abl = run_ablation(scene, calibration, seed=task["seed"], noise_sigma=task["noise_sigma"],
-                              fixations=fixations, methods=METHODS, return_ablation=True)
+                              fixations=fixations, methods=SINGLE_CUE_METHODS + maps, scan=scan,
+                              return_ablation=True)
     row = {"ablation": ablation_metrics(table), "fixations_run": abl.reconstruction.n_fixations,
-           "fixations_run_full_grid": abl.reconstruction_full_grid.n_fixations, "scan_steps": len(abl.scan)}
-    for integrated in ("integrated", "integrated_full_grid"):
+           "scan_steps": len(abl.scan)}
+    if abl.reconstruction_full_grid is not None:
+        row["fixations_run_full_grid"] = abl.reconstruction_full_grid.n_fixations
+    for integrated in maps:
         row[integrated] = ablation_claim(table, paired_errors(abl, scene, reference=integrated),
                                          integrated=integrated)
     return row
