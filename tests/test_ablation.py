@@ -171,10 +171,38 @@ def test_focus_grid_points_put_each_cell_depth_on_its_pixels():
     np.testing.assert_allclose(rc[..., 1], cols, atol=1e-9)
 
 
+def test_on_the_full_modes_scan_every_single_cue_revisits_that_loops_head_states(lab_scene, calibration):
+    """scan='full': the full grid with continuation makes the scan; the cues follow its fixations."""
+    table, abl = ea.run_ablation(lab_scene, calibration, seed=SEED, fixations=2, scan="full",
+                                 methods=("stereo_uniform", "integrated_full"), return_ablation=True)
+    assert list(table["method"]) == ["stereo_uniform", "integrated_full"]
+    assert abl.parameters["scan"] == "full" and abl.reconstruction.parameters["mode"] == "full_grid"
+    assert abl.reconstruction.parameters["stereo_options"]["continuation"] == ab.CONTINUATION_PLANES
+    assert len(abl.scan) == abl.reconstruction.n_fixations == 2
+    for step, surface in zip(abl.scan.steps, abl.runs["stereo_uniform"].products):   # focused at the guess
+        assert (surface.state.pan_steps, surface.state.tilt_steps, surface.state.zoom_steps) == \
+            (step.stereo_state.pan_steps, step.stereo_state.tilt_steps, step.stereo_state.zoom_steps)
+    # checked against truth: the full mode maps far more of the field than one guessed disparity, and
+    # on the cells both mapped its error stays within a few times the 0.03-0.05 % the runs measure
+    by = table.set_index("method")
+    assert by.loc["integrated_full", "coverage"] > 3 * by.loc["stereo_uniform", "coverage"]
+    paired = ea.paired_errors(abl, lab_scene, reference="integrated_full").set_index("method")
+    assert paired.loc["stereo_uniform", "common_cells"] >= ea.MIN_SHARED_CELLS
+    assert paired.loc["stereo_uniform", "reference_mean_abs_rel_error"] < 0.001
+    claim = ea.ablation_claim(table, paired.reset_index(), integrated="integrated_full")
+    assert claim["beats_every_single_cue_on_coverage"]
+
+
 def test_bad_input_is_refused_with_a_clear_message(lab_scene, calibration):
     device = VirtualHead(lab_scene, seed=0).device
     with pytest.raises(ValueError, match="unknown method"):
         ab.run_methods(lambda name: device, calibration, methods=("stereo_only",))
+    with pytest.raises(ValueError, match="scan must be one of"):
+        ab.run_methods(lambda name: device, calibration, scan="wide")
+    with pytest.raises(ValueError, match=r"\['integrated'\] do not run on the 'full' scan"):
+        ab.run_methods(lambda name: device, calibration, scan="full", methods=("integrated", "stereo_uniform"))
+    with pytest.raises(ValueError, match=r"\['integrated_full'\] do not run on the 'paper' scan"):
+        ab.run_methods(lambda name: device, calibration, methods=("integrated_full",))
     with pytest.raises(TypeError, match="new_device must be a callable"):
         ab.run_methods(device, calibration)
     with pytest.raises(ValueError, match="reconstruct_options must not set 'mode'"):

@@ -23,14 +23,20 @@ COVERAGE = {"focus_only": 0.47, "focus_only_fine": 0.52, "vergence_only": 5e-5, 
             "stereo_uniform": 0.057}
 
 
-def _row(integrated_cov, full_cov, uniform_err, integrated_err):
-    """One ablation row: the two maps' coverage; on the cells shared with uniform stereo, its error and theirs."""
-    methods = {**COVERAGE, "integrated": integrated_cov, "integrated_full_grid": full_cov}
+def _row(integrated_cov, full_cov, uniform_err, integrated_err, *, scan="paper", coverage=None):
+    """One ablation row: the maps' coverage; on the cells shared with uniform stereo, its error and theirs.
+
+    ``scan='paper'``: the paper-mode and full-grid maps (``integrated_cov``, ``full_cov``);
+    ``scan='full'``: the full mode's map alone (``full_cov``), beside the single cues' ``coverage``.
+    """
+    maps = ({"integrated": integrated_cov, "integrated_full_grid": full_cov} if scan == "paper"
+            else {"integrated_full": full_cov})
+    methods = {**(coverage or COVERAGE), **maps}
     table = pd.DataFrame([{"method": m, "cue": m.split("_")[0], "coverage": c, "mean_abs_rel_error": 0.001,
                            "gross_error_fraction": 0.0, "frames": 10, "cells": 100, "points": 1000}
                           for m, c in methods.items()])
     row = {"ablation": {m: {"coverage": c} for m, c in methods.items()}}
-    for ref in eas.INTEGRATED_MAPS:
+    for ref in maps:
         paired = pd.DataFrame([{"method": m, "reference": ref, "common_cells": n, "mean_abs_rel_error": e,
                                 "reference_mean_abs_rel_error": r, "gross_error_fraction": 0.0,
                                 "reference_gross_error_fraction": 0.0}
@@ -42,10 +48,13 @@ def _row(integrated_cov, full_cov, uniform_err, integrated_err):
     return flatten(row)
 
 
-def _sweep_table(tmp_path, rows):
+def _sweep_table(tmp_path, rows, *, scans=None):
+    """A table of ablation rows; ``scans`` (one per row) gives the task's scan, None a row made before it."""
+    scans = scans or [None] * len(rows)
     records = [{"task_id": f"t{i}", "status": "ok", "row": row,
                 "task": {"stage": "ablation", "scene": f"scenes/{scene}.toml", "fixations": 6, "seed": seed,
-                         "noise_sigma": 1.0, "quick": False}} for i, (scene, seed, row) in enumerate(rows)]
+                         "noise_sigma": 1.0, "quick": False, **({"scan": scan} if scan else {})}}
+               for i, ((scene, seed, row), scan) in enumerate(zip(rows, scans))]
     path = tmp_path / "table.csv"
     table_frame(records).to_csv(path, index=False)
     return pd.read_csv(path)
@@ -116,3 +125,28 @@ def test_the_text_says_per_scene_whether_the_claim_holds_and_why_not(table):
     assert "full-grid mode holds on 1 of 3 seeds" in lab
     assert corridor == "- **corridor**: paper mode holds on every seed (1); full-grid mode holds on every seed (1)."
     assert eas.gallery_claim_text({}) == "No ablation rows in the sweep's table."
+
+
+def test_the_full_mode_is_compared_with_the_single_cues_of_its_own_scan(tmp_path):
+    """Rows of both scans side by side: each map is counted on its scan's rows, against its scan's cues."""
+    own_scan = {**COVERAGE, "focus_only_fine": 0.73, "stereo_uniform": 0.05}   # the cues over the full mode's views
+    table = _sweep_table(tmp_path, [
+        ("lab", 0, _row(0.29, 0.80, 0.00027, 0.00045)),                            # made before scans existed
+        ("lab", 1, _row(0.30, 0.82, 0.00027, 0.00020)),
+        ("lab", 0, _row(None, 0.86, 0.00037, 0.00034, scan="full", coverage=own_scan)),
+        ("lab", 1, _row(None, 0.70, 0.00037, 0.00034, scan="full", coverage=own_scan)),   # below 0.73
+    ], scans=[None, "paper", "full", "full"])
+    claims = eas.claim_table(table)
+    assert list(claims["integrated"]) == ["integrated", "integrated_full_grid", "integrated_full"]
+    full = claims.set_index("integrated").loc["integrated_full"]
+    assert full[["seeds", "coverage_holds", "shared_holds", "claim_holds"]].tolist() == [2, 1, 2, 1]
+    assert full["best_single_cue"] == "focus_only_fine"
+    assert full["best_single_cue_coverage_median"] == pytest.approx(0.73)   # not the paper scan's 0.52
+    paper = claims.set_index("integrated").loc["integrated"]
+    assert paper["seeds"] == 2 and paper["best_single_cue_coverage_median"] == pytest.approx(0.52)
+    shared = eas.shared_cell_table(table)
+    uniform = shared[(shared.integrated == "integrated_full") & (shared.cue == "stereo_uniform")].iloc[0]
+    assert uniform["error_ratio_median"] == pytest.approx(0.00034 / 0.00037) and uniform["no_worse"] == 2
+    assert "the full mode on its own scan holds on 1 of 2 seeds" in eas.gallery_claim_text(
+        eas.gallery_claim_metrics(claims))
+    assert len(eas.ablation_rows(table, scan="full")) == 2 and len(eas.ablation_rows(table)) == 2

@@ -114,8 +114,9 @@ def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
 
     monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
     calibration = cli.DEFAULT_CALIBRATION
-    for flag in ([], ["--retry-after-failure"]):
+    for flag in ([], ["--retry-after-failure"], ["--retry-after-failure", "registration"]):
         with pytest.raises(Stop):
             cli.main(["--out", str(tmp_path / "run"), "--calibration", str(calibration), "--no-progress", *flag])
     assert seen[0].failed_radius is None
-    assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius
+    assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius and seen[1].failed_causes == "any"
+    assert seen[2].failed_radius == seen[1].failed_radius and seen[2].failed_causes == "registration"

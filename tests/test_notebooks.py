@@ -37,6 +37,7 @@ MAY_NOT_HOLD = {("07_integration_ablation", "integrated_beats_every_single_cue_o
                 ("07_integration_ablation", "integrated_beats_every_single_cue_on_error"),
                 ("07_integration_ablation", "integrated_claim_holds"),
                 ("07_integration_ablation", "integrated_full_grid_claim_holds"),
+                ("07_integration_ablation", "integrated_full_claim_holds"),
                 ("05_six_fixation_map", "full_grid_coverage"),
                 ("04_focus_grid_stereo", "motorcycle_margin_pair_prior")}
 
@@ -116,6 +117,7 @@ stage = "ablation"
 scene = "{root}/scenes/lab.toml"
 seed = 0
 fixations = 1
+scan = ["paper", "full"]
 """
 
 
@@ -133,7 +135,8 @@ def quick_sweep(tmp_path_factory):
     """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations: 08's
-    fixation budget) and of the lab without its barrel, and a one-fixation ablation of the lab."""
+    fixation budget) and of the lab without its barrel, and one-fixation ablations of the lab (on paper mode's scan
+    and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -439,21 +442,41 @@ def test_07_integration_ablation(quick_results, quick_sweep):
                         ("integrated_full_grid", m["integrated_full_grid_beats_every_single_cue_on_coverage"])):
         assert set(m[f"{name}_worse_on_shared_cells"]) <= set(SINGLE_CUE_METHODS)
         assert m[f"{name}_claim_holds"] is (beats and not m[f"{name}_worse_on_shared_cells"])
-    # on every scene of the sweep: here the quick sweep's one lab ablation (one fixation), read back
+    # the full mode on its own scan: its single cues revisited its views; scored against truth it maps
+    # more than every one of them (measured 0.389 against 0.383 for the focus grid, quick) and on the
+    # cells shared with uniform stereo its error is that of a stereo map (measured 3.4e-4)
+    full = m["full_scan"]
+    assert set(full["ablation"]) == set(SINGLE_CUE_METHODS) | {"integrated_full"}
+    assert full["ablation"]["stereo_uniform"]["frames"] == 2 * full["scan_steps"] == 2 * full["fixations_run"]
+    assert full["ablation"]["integrated_full"]["coverage"] > 3 * integrated["coverage"]
+    assert full["not_beaten_on_coverage"] == [k for k in SINGLE_CUE_METHODS if not full["ablation"][
+        "integrated_full"]["coverage"] > full["ablation"][k]["coverage"]]
+    assert 0 < full["paired_errors"]["stereo_uniform"]["integrated_mean_abs_rel_error"] < 1e-3
+    paired_full = pd.read_csv(quick_results / "07_integration_ablation" / "paired_errors_full_scan.csv")
+    assert m["integrated_full_worse_on_shared_cells"] == [
+        r.method for r in paired_full.itertuples() if r.common_cells >= MIN_SHARED_CELLS
+        and not r.reference_mean_abs_rel_error <= r.mean_abs_rel_error]
+    assert m["integrated_full_claim_holds"] is (not full["not_beaten_on_coverage"]
+                                                and not m["integrated_full_worse_on_shared_cells"])
+    # on every scene of the sweep: here the quick sweep's lab ablations (one fixation), read back; each
+    # map's row is that of its scan
     raw = pd.read_csv(quick_sweep)
-    row = raw[raw["stage"] == "ablation"].iloc[0]
+    rows = raw[raw["stage"] == "ablation"].assign(scan=lambda t: t["scan"].fillna("paper")).set_index("scan")
     gallery = m["gallery"]["lab"]
-    for name in ("integrated", "integrated_full_grid"):
+    for name, scan in (("integrated", "paper"), ("integrated_full_grid", "paper"), ("integrated_full", "full")):
+        row = rows.loc[scan]
         assert gallery[name]["seeds"] == 1
         assert gallery[name]["claim_holds"] == int(bool(row[f"{name}.claim_holds"]))
         assert gallery[name]["coverage_median"] == pytest.approx(row[f"ablation.{name}.coverage"], rel=1e-9)
+    assert gallery["integrated_full"]["best_single_cue_coverage_median"] == pytest.approx(
+        max(rows.loc["full", f"ablation.{k}.coverage"] for k in SINGLE_CUE_METHODS), rel=1e-9)
     # scored against truth by the sweep's stage: one fixation's full grid maps more than the paper's
     # rectangle (measured 0.178 against 0.039), and on the cells they share a focus grid's error is
     # many times the map's (measured ratios 0.01 to 0.06)
     assert gallery["integrated_full_grid"]["coverage_median"] > 2 * gallery["integrated"]["coverage_median"] > 0.01
     shared = pd.read_csv(quick_results / "07_integration_ablation" / "gallery_shared_cells.csv")
     focus = shared[shared["cue"].isin(["focus_only", "focus_only_fine"])]
-    assert len(focus) == 4 and (focus["error_ratio_median"] < 0.3).all()
+    assert len(focus) == 6 and (focus["error_ratio_median"] < 0.3).all()
     assert (quick_results / "07_integration_ablation" / "gallery_claims.png").is_file()
 
 
@@ -466,9 +489,9 @@ def test_08_robustness(quick_results, quick_sweep):
     raw = pd.read_csv(quick_sweep)
     # every row of the table was read, none failed: 6 focus tasks, 13 reconstructions (one verged, one with
     # image-structure targets, one joint, two full-grid with surface continuation, which the summaries of the
-    # paper's loop leave out: lab paper and full grid still have 2 seeds each), one ablation
-    assert m["rows_read"] == len(raw) == 20 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 13, "ablation": 1}
+    # paper's loop leave out: lab paper and full grid still have 2 seeds each), two ablations (both scans)
+    assert m["rows_read"] == len(raw) == 21 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 13, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -515,7 +538,7 @@ def _check_budget(m, raw, out):
     import pandas as pd
 
     assert m["budget_fixations"] == 2 and m["reference_fixations"] == 1
-    assert m["budget_retry"] == {}                  # the quick sweep has no row retrying after a failure
+    assert m["budget_retry"] == {} == m["budget_retry_registration"]   # the quick sweep has no row retrying after a failure
     grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
     one, two = (grown[grown["fixations"] == n].iloc[0] for n in (1, 2))
     lab = m["budget"]["lab"]

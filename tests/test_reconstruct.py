@@ -487,14 +487,18 @@ def test_a_failed_fixation_leaves_the_failed_radius_and_an_unproductive_one_the_
     from vsrlib.observer.map.surface_map import SurfaceMap
     from vsrlib.observer.select.targets import TargetChoice
 
-    def excluded_after(selection, *, failed):
+    def excluded_after(selection, *, failed, registered=False):
         surface_map = SurfaceMap()
         state = rc.ScanState(surface_map=surface_map, searched=np.zeros(surface_map.shape, bool), stereo_f_number=2.8)
         target, border = np.array([1.0, 0.0, 3.0]), np.array([0.8, 0.0, 3.0])
         step = rc.FixationStep(k=2, row={"cells_new": 0 if failed else 10}, t0=0.0, frames0=0,
                                choice=TargetChoice(found=True, reason="", target_home=target,
                                                    border_point_home=border))
-        step.record = None if failed else SimpleNamespace(success=True, fixation_point_home=target)
+        step.record = None if failed else SimpleNamespace(success=True, fixation_point_home=target, ncc=object())
+        if failed and registered:    # focus and vergence agreed, the registration then failed
+            step.record = SimpleNamespace(success=False, fixation_point_home=target, ncc=object())
+        elif failed:                 # focus failed: no registration was run
+            step.record = SimpleNamespace(success=False, fixation_point_home=None, ncc=None)
         rc.leave_tried_directions(SimpleNamespace(selection=selection), state, step)
         return step.row.get("unproductive", False), sorted(set(np.round(state.excluded_radii, 6)))
 
@@ -503,5 +507,15 @@ def test_a_failed_fixation_leaves_the_failed_radius_and_an_unproductive_one_the_
     retry = rc.SelectionOptions(failed_radius=tried)
     assert excluded_after(retry, failed=True) == (True, [round(tried, 6)])
     assert excluded_after(retry, failed=False) == (True, [round(tried, 6), round(wide, 6)])
+    assert excluded_after(retry, failed=True, registered=True) == (True, [round(tried, 6)])
+    # reason-aware: only a failed registration leaves the tried directions alone; a focus failure
+    # (a blank surface, one nearer than the lens focuses) leaves its neighbourhood as before
+    by_cause = rc.SelectionOptions().retrying_after_failure("registration")
+    assert (by_cause.failed_radius, by_cause.failed_causes) == (tried, "registration")
+    assert excluded_after(by_cause, failed=True, registered=True) == (True, [round(tried, 6)])
+    assert excluded_after(by_cause, failed=True) == (True, [round(tried, 6), round(wide, 6)])
+    assert excluded_after(by_cause, failed=False) == (True, [round(tried, 6), round(wide, 6)])
     with pytest.raises(ValueError, match="failed_radius must be >= 0.0 and <= 0.785"):
         rc.SelectionOptions(failed_radius=1.0)
+    with pytest.raises(ValueError, match=r"failed_causes must be one of \('any', 'registration'\), got 'focus'"):
+        rc.SelectionOptions(failed_causes="focus")

@@ -153,6 +153,8 @@ def test_report_without_the_table_says_run_make_sweep(tmp_path):
     ('{ stage = "reconstruct", column = "x", mode = "grid" }', r"modes are 'paper' or 'full_grid'"),
     ('{ stage = "reconstruct", column = "x", gallery_modes = "paper" }', r"gallery_modes a list"),
     ('{ stage = "reconstruct", column = "x", fixations = 0 }', r"fixations = 0: expected an integer >= 1"),
+    ('{ stage = "reconstruct", column = "x", scan = "full" }', r"scan: stage 'reconstruct' takes no scan"),
+    ('{ stage = "ablation", column = "x", scan = "wide" }', r"scan = 'wide': expected one of paper, full"),
     ('"coverage"', r"sweep = 'coverage': expected a table"),
 ])
 def test_bad_sweep_selector_is_refused(tmp_path, selector, message):

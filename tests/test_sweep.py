@@ -123,12 +123,16 @@ def test_a_later_parameter_at_its_default_keeps_the_old_task_ids(tmp_path):
     from vsrlib.observer.ablation import SCANS
     from vsrlib.study.sweep_config import SCANS as SWEEP_SCANS
     assert SWEEP_SCANS == SCANS
+    from vsrlib.evaluate.budget import AFTER_FAILURE_LOOPS
+    from vsrlib.study.sweep_config import AFTER_FAILURE
+    assert AFTER_FAILURE_LOOPS == AFTER_FAILURE
     with pytest.raises(SweepConfigError, match="scan must be one of"):
         load_sweep_config(_config(tmp_path, ablation + 'scan = "wide"\n', name="a2"))
     with pytest.raises(SweepConfigError, match="takes .* not \\['scan'\\]"):
         load_sweep_config(_config(tmp_path, block + 'scan = "full"\n', name="a3"))
     for name, value in (("targets", "image"), ("estimation", "joint"), ("fusion", "inverse_variance"),
-                        ("continuation", "planes"), ("after_failure", "retry")):
+                        ("continuation", "planes"), ("after_failure", "retry"),
+                        ("after_failure", "retry_registration")):
         paper = STAGE_PARAMETERS["reconstruct"][name]
         two = load_sweep_config(_config(tmp_path, block + f'{name} = ["{value}", "{paper}"]\n', name=f"v{name}"))
         assert two.task_ids[1] == plain.task_ids[0] and two.task_ids[0] not in plain.task_ids

@@ -213,6 +213,15 @@ def test_k_of_n_refuses_what_it_cannot_count(table):
     with pytest.raises(ValueError, match="several rows for one seed .* add fixations = N"):
         ss.claim_k_of_n(claim("coverage", ">=", 0.1), twice)
     assert ss.claim_k_of_n(claim("coverage", ">=", 0.1, fixations=6), twice).n == 1
+    # the ablation's two scans: a claim counts the rows of its selector's scan (default paper mode's)
+    rows = [{"task_id": f"a{scan}{seed}", "status": "ok", "row": {"integrated_full.claim_holds": holds},
+             "task": {"stage": "ablation", "scene": "scenes/lab.toml", "fixations": 6, "seed": seed,
+                      "noise_sigma": 1.0, "quick": False, **({"scan": scan} if scan else {})}}
+            for scan, seed, holds in ((None, 0, None), ("full", 0, True), ("full", 1, False))]
+    on_full = claim("integrated_full.claim_holds", "==", True, stage="ablation", mode=None, scan="full")
+    assert ss.claim_k_of_n(on_full, table_frame(rows)).describe() == "1 of 2"
+    on_paper = claim("integrated_full.claim_holds", "==", True, stage="ablation", mode=None)
+    assert ss.claim_k_of_n(on_paper, table_frame(rows)).n == 1
 
 
 def test_robustness_metrics_nest_the_summaries(table):

@@ -1,14 +1,17 @@
 """The abstract's claim on every scene: the sweep's ablation rows, per scene and integrated map.
 
 The sweep's ``ablation`` stage (``vsrlib.study.sweep_stages``) runs notebook 07's ablation on
-one scene and seed and records, for both integrated maps (``integrated``, paper mode, and
-``integrated_full_grid``), the record of :func:`vsrlib.evaluate.ablation.ablation_claim`,
+one scene and seed and records, for each integrated map (:data:`MAP_SCANS`: ``integrated``,
+paper mode, and ``integrated_full_grid`` on the paper-mode scan, the task's ``scan =
+"paper"``; ``integrated_full``, the full mode, on its own scan, ``scan = "full"``), the
+record of :func:`vsrlib.evaluate.ablation.ablation_claim`,
 scored against ground truth: its columns are ``<map>.claim_holds``,
 ``<map>.beats_every_single_cue_on_coverage``, ``<map>.no_worse_on_shared_cells``,
 ``<map>.worse_on_shared_cells`` (JSON list), ``<map>.compared_on_shared_cells`` (JSON
 list), ``<map>.shared.<cue>.{common_cells, mean_abs_rel_error,
-integrated_mean_abs_rel_error}``, and ``ablation.<method>.coverage`` for every method.
-The functions here only count and take medians over seeds:
+integrated_mean_abs_rel_error}``, and ``ablation.<method>.coverage`` for every method of
+the row's scan (a map is compared with the single cues of its own rows). The functions
+here only count and take medians over seeds:
 
 * :func:`claim_table`: per scene and map, on how many seeds the claim holds, on coverage,
   on the shared cells, and both; the map's and the best single cue's median coverage;
@@ -36,13 +39,16 @@ import numpy as np
 import pandas as pd
 
 from vsrlib.evaluate.sweep_summary import select_rows, tidy_table
-from vsrlib.observer.ablation import SINGLE_CUE_METHODS
+from vsrlib.observer.ablation import SCAN_METHODS, SINGLE_CUE_METHODS
 
-__all__ = ["INTEGRATED_MAPS", "CLAIM_COLUMNS", "SHARED_COLUMNS", "ablation_rows", "claim_table",
+__all__ = ["INTEGRATED_MAPS", "MAP_SCANS", "CLAIM_COLUMNS", "SHARED_COLUMNS", "ablation_rows", "claim_table",
            "shared_cell_table", "gallery_claim_metrics", "gallery_claim_text"]
 
-INTEGRATED_MAPS = ("integrated", "integrated_full_grid")
-"""The integrated maps the ablation stage checks (paper mode, full-grid mode)."""
+MAP_SCANS = {name: scan for scan, names in SCAN_METHODS.items() for name in names}
+"""Each integrated map the ablation stage checks and the scan its rows ran on: paper mode and
+the full-grid map on the paper-mode scan, the integrated full mode on its own."""
+INTEGRATED_MAPS = tuple(MAP_SCANS)
+"""The integrated maps the ablation stage checks (paper mode, full-grid mode, the full mode)."""
 
 CLAIM_COLUMNS = ("scene", "integrated", "seeds", "claim_holds", "coverage_holds", "shared_holds",
                  "coverage_median", "best_single_cue", "best_single_cue_coverage_median", "worse_on_shared_cells")
@@ -53,15 +59,16 @@ SHARED_COLUMNS = ("scene", "integrated", "cue", "seeds_compared", "no_worse", "c
 """Columns of :func:`shared_cell_table` (errors: mean absolute relative error, fractions)."""
 
 
-def ablation_rows(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool | None = False) -> pd.DataFrame:
-    """The ablation stage's rows at one noise level (tidied), in the table's order.
+def ablation_rows(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool | None = False,
+                  scan: str = "paper") -> pd.DataFrame:
+    """The ablation stage's rows of one scan at one noise level (tidied), in the table's order.
 
     Raises
     ------
     ValueError
         Several rows for one scene and seed (quick and full ones: choose ``quick``).
     """
-    rows = select_rows(tidy_table(table), stage="ablation", noise_sigma=noise_sigma, quick=quick)
+    rows = select_rows(tidy_table(table), stage="ablation", noise_sigma=noise_sigma, quick=quick, scan=scan)
     twice = rows.duplicated(["scene_name", "seed"])
     if twice.any():
         first = rows[twice].iloc[0]
@@ -96,6 +103,20 @@ def _need(rows: pd.DataFrame, columns: list) -> None:
                          "stage? rerun them (python -m vsrlib sweep sweeps/gallery.toml --fresh)")
 
 
+def _map_rows(table: pd.DataFrame, noise_sigma: float, quick) -> list:
+    """(scene, integrated map, its rows) for every scene (table order) and map with rows on its scan."""
+    by_scan = {scan: ablation_rows(table, noise_sigma=noise_sigma, quick=quick, scan=scan)
+               for scan in dict.fromkeys(MAP_SCANS.values())}
+    scenes = dict.fromkeys(name for rows in by_scan.values() for name in rows["scene_name"])
+    out = []
+    for scene in scenes:
+        for integrated, scan in MAP_SCANS.items():
+            part = by_scan[scan][by_scan[scan]["scene_name"] == scene]
+            if len(part):
+                out.append((scene, integrated, part))
+    return out
+
+
 def claim_table(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool | None = False) -> pd.DataFrame:
     """Per scene and integrated map, on how many seeds the abstract's claim holds.
 
@@ -120,29 +141,26 @@ def claim_table(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: bool | 
         worse than on shared cells, with their seed counts, e.g. ``stereo_uniform 9/10``).
         Empty when the table has no ablation rows.
     """
-    rows = ablation_rows(table, noise_sigma=noise_sigma, quick=quick)
     records = []
-    for scene in dict.fromkeys(rows["scene_name"]):
-        part = rows[rows["scene_name"] == scene]
+    for scene, integrated, part in _map_rows(table, noise_sigma, quick):
         cue_cov = {cue: _median(part[f"ablation.{cue}.coverage"]) for cue in SINGLE_CUE_METHODS
                    if f"ablation.{cue}.coverage" in part.columns}
         best = max(cue_cov, key=lambda c: -math.inf if math.isnan(cue_cov[c]) else cue_cov[c]) if cue_cov else ""
-        for integrated in INTEGRATED_MAPS:
-            columns = [f"{integrated}.{c}" for c in ("claim_holds", "beats_every_single_cue_on_coverage",
-                                                      "no_worse_on_shared_cells", "worse_on_shared_cells")]
-            _need(part, columns + [f"ablation.{integrated}.coverage"])
-            worse = {}
-            for cell in part[f"{integrated}.worse_on_shared_cells"]:
-                for cue in _names(cell):
-                    worse[cue] = worse.get(cue, 0) + 1
-            records.append({
-                "scene": scene, "integrated": integrated, "seeds": len(part),
-                "claim_holds": _truth_count(part[f"{integrated}.claim_holds"]),
-                "coverage_holds": _truth_count(part[f"{integrated}.beats_every_single_cue_on_coverage"]),
-                "shared_holds": _truth_count(part[f"{integrated}.no_worse_on_shared_cells"]),
-                "coverage_median": _median(part[f"ablation.{integrated}.coverage"]),
-                "best_single_cue": best, "best_single_cue_coverage_median": cue_cov.get(best, math.nan),
-                "worse_on_shared_cells": ", ".join(f"{c} {n}/{len(part)}" for c, n in worse.items())})
+        columns = [f"{integrated}.{c}" for c in ("claim_holds", "beats_every_single_cue_on_coverage",
+                                                  "no_worse_on_shared_cells", "worse_on_shared_cells")]
+        _need(part, columns + [f"ablation.{integrated}.coverage"])
+        worse = {}
+        for cell in part[f"{integrated}.worse_on_shared_cells"]:
+            for cue in _names(cell):
+                worse[cue] = worse.get(cue, 0) + 1
+        records.append({
+            "scene": scene, "integrated": integrated, "seeds": len(part),
+            "claim_holds": _truth_count(part[f"{integrated}.claim_holds"]),
+            "coverage_holds": _truth_count(part[f"{integrated}.beats_every_single_cue_on_coverage"]),
+            "shared_holds": _truth_count(part[f"{integrated}.no_worse_on_shared_cells"]),
+            "coverage_median": _median(part[f"ablation.{integrated}.coverage"]),
+            "best_single_cue": best, "best_single_cue_coverage_median": cue_cov.get(best, math.nan),
+            "worse_on_shared_cells": ", ".join(f"{c} {n}/{len(part)}" for c, n in worse.items())})
     return pd.DataFrame(records, columns=list(CLAIM_COLUMNS))
 
 
@@ -161,26 +179,23 @@ def shared_cell_table(table: pd.DataFrame, *, noise_sigma: float = 1.0, quick: b
         their ratio (map / cue: below 1 the map is better). Rows only for cues compared
         on at least one seed.
     """
-    rows = ablation_rows(table, noise_sigma=noise_sigma, quick=quick)
     records = []
-    for scene in dict.fromkeys(rows["scene_name"]):
-        part = rows[rows["scene_name"] == scene]
-        for integrated in INTEGRATED_MAPS:
-            _need(part, [f"{integrated}.compared_on_shared_cells"])
-            compared = [set(_names(cell)) for cell in part[f"{integrated}.compared_on_shared_cells"]]
-            for cue in SINGLE_CUE_METHODS:
-                chosen = part[[cue in c for c in compared]]
-                if chosen.empty:
-                    continue
-                prefix = f"{integrated}.shared.{cue}."
-                cue_err = pd.to_numeric(chosen[prefix + "mean_abs_rel_error"], errors="coerce").to_numpy(float)
-                own_err = pd.to_numeric(chosen[prefix + "integrated_mean_abs_rel_error"],
-                                        errors="coerce").to_numpy(float)
-                records.append({"scene": scene, "integrated": integrated, "cue": cue, "seeds_compared": len(chosen),
-                                "no_worse": int(np.count_nonzero(own_err <= cue_err)),
-                                "common_cells_median": _median(chosen[prefix + "common_cells"]),
-                                "cue_error_median": _median(cue_err), "integrated_error_median": _median(own_err),
-                                "error_ratio_median": _median(own_err / cue_err)})
+    for scene, integrated, part in _map_rows(table, noise_sigma, quick):
+        _need(part, [f"{integrated}.compared_on_shared_cells"])
+        compared = [set(_names(cell)) for cell in part[f"{integrated}.compared_on_shared_cells"]]
+        for cue in SINGLE_CUE_METHODS:
+            chosen = part[[cue in c for c in compared]]
+            if chosen.empty:
+                continue
+            prefix = f"{integrated}.shared.{cue}."
+            cue_err = pd.to_numeric(chosen[prefix + "mean_abs_rel_error"], errors="coerce").to_numpy(float)
+            own_err = pd.to_numeric(chosen[prefix + "integrated_mean_abs_rel_error"],
+                                    errors="coerce").to_numpy(float)
+            records.append({"scene": scene, "integrated": integrated, "cue": cue, "seeds_compared": len(chosen),
+                            "no_worse": int(np.count_nonzero(own_err <= cue_err)),
+                            "common_cells_median": _median(chosen[prefix + "common_cells"]),
+                            "cue_error_median": _median(cue_err), "integrated_error_median": _median(own_err),
+                            "error_ratio_median": _median(own_err / cue_err)})
     return pd.DataFrame(records, columns=list(SHARED_COLUMNS))
 
 
@@ -199,7 +214,8 @@ def gallery_claim_metrics(claims: pd.DataFrame) -> dict:
     return out
 
 
-_MAP_NAMES = {"integrated": "paper mode", "integrated_full_grid": "full-grid mode"}
+_MAP_NAMES = {"integrated": "paper mode", "integrated_full_grid": "full-grid mode",
+              "integrated_full": "the full mode on its own scan"}
 
 
 def gallery_claim_text(gallery: dict) -> str:

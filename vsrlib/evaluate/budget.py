@@ -38,8 +38,13 @@ import pandas as pd
 from vsrlib.evaluate.sweep_summary import PAPER_FIXATIONS, _median, _number, _numbers, select_rows, tidy_table
 from vsrlib.evaluate.variants import coverage_list, fixations_to_reach
 
-__all__ = ["BUDGET_COLUMNS", "bound_name", "budget_rows", "budget_summary", "budget_curves", "budget_object_coverage",
+__all__ = ["AFTER_FAILURE_LOOPS", "BUDGET_COLUMNS", "bound_name", "budget_rows", "budget_summary", "budget_curves", "budget_object_coverage",
            "budget_scene_files", "budget_metrics"]
+
+AFTER_FAILURE_LOOPS = ("leave", "retry", "retry_registration")
+"""The loops after a failed fixation the sweep runs (its ``after_failure``; the same as
+``vsrlib.study.sweep_config.AFTER_FAILURE``, which the tests check): the neighbourhood left,
+only the tried directions left, or those only after a failed registration."""
 
 BUDGET_COLUMNS = ("scene", "seed", "fixations_run", "stop_reason", "coverage_reference_run",
                   "coverage_at_reference", "same_first_fixations", "coverage", "added_coverage",
@@ -113,10 +118,10 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
         missing where the run never reached it).
     quick : bool or None
         The quick tasks' rows instead of the full ones (None: both).
-    after_failure : {'leave', 'retry'}
+    after_failure : {'leave', 'retry', 'retry_registration'}
         The long runs' rule after a failed fixation (the sweep's ``after_failure``); the
         reference rows are always the loop the six-fixation rows ran ('leave'), so for
-        'retry' they agree only where no failure changed the first fixations.
+        the others they agree only where no retried failure changed the first fixations.
 
     Returns
     -------
@@ -217,7 +222,7 @@ def budget_summary(rows: pd.DataFrame, *, bounds=(0.85, 0.90)) -> pd.DataFrame:
 
 def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
                   continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
-                  after_failure=("leave", "retry")) -> pd.DataFrame:
+                  after_failure=AFTER_FAILURE_LOOPS) -> pd.DataFrame:
     """Per scene and fixation, the median, lowest and highest coverage over the long runs' seeds.
 
     Parameters

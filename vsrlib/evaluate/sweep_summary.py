@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["COMPARISONS", "NOISE_LEVELS", "SWEEP_HINT", "KOfN", "read_sweep_table", "read_sweep_failures",
+__all__ = ["COMPARISONS", "NOISE_LEVELS", "SWEEP_HINT", "ABLATION_SCAN_DEFAULT", "KOfN", "read_sweep_table", "read_sweep_failures",
            "tidy_table", "select_rows", "SEED_COLUMNS", "seed_rows", "seed_summary", "noise_values", "noise_series", "stage_failures",
            "stop_category", "claim_k_of_n", "table_overview", "robustness_metrics"]
 
@@ -59,6 +59,9 @@ VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
 import the drivers, and ``tests/test_sweep.py`` checks that the two agree.)"""
+ABLATION_SCAN_DEFAULT = "paper"
+"""The ablation stage's ``scan`` of the rows made before it existed: the paper-mode run's head
+states (``vsrlib.observer.ablation.SCANS``)."""
 _TIDY = "vsrlib.sweep_summary.tidy"
 _NOISE_FIGURES = (("focus", "median_abs_rel_depth_error_105mm_held_out"), ("focus", "found_fraction_105mm_held_out"),
                   ("reconstruct", "field_mean_abs_rel_error"), ("reconstruct", "coverage"))
@@ -116,10 +119,12 @@ def tidy_table(table: pd.DataFrame) -> pd.DataFrame:
             frame[column] = _bool_like(frame[column])
     frame["scene_name"] = [Path(str(s)).stem if isinstance(s, str) and s else "" for s in frame["scene"]]
     frame["quick"] = frame["quick"].map(lambda v: bool(v) if not pd.isna(v) else False)
-    # the variants came later: the reconstruct rows without one ran the paper's version
-    for name, paper in VARIANT_DEFAULTS.items():
-        values = frame[name] if name in frame.columns else pd.Series(math.nan, index=frame.index, dtype=object)
-        frame[name] = values.where(values.notna() | (frame["stage"] != "reconstruct"), paper)
+    # the variants came later: the reconstruct rows without one ran the paper's version, and the
+    # ablation rows without a scan ran on the paper-mode scan
+    for stage, defaults in (("reconstruct", VARIANT_DEFAULTS), ("ablation", {"scan": ABLATION_SCAN_DEFAULT})):
+        for name, paper in defaults.items():
+            values = frame[name] if name in frame.columns else pd.Series(math.nan, index=frame.index, dtype=object)
+            frame[name] = values.where(values.notna() | (frame["stage"] != stage), paper)
     if "successful_fixations" in frame.columns:
         asked = _numbers(frame, "fixations")
         frame["fixations_requested"] = np.where(frame["quick"].to_numpy(bool), np.minimum(asked, 2), asked)
@@ -170,7 +175,8 @@ def _scene_name(scene) -> str:
 def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise_sigma=None, fixations=None,
                 quick: bool | None = False, stereo: str | None = "reset", targets: str | None = "geometry",
                 estimation: str | None = "two_step", fusion: str | None = "confidence",
-                continuation: str | None = "none", after_failure: str | None = "leave") -> pd.DataFrame:
+                continuation: str | None = "none", after_failure: str | None = "leave",
+                scan: str | None = ABLATION_SCAN_DEFAULT) -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -201,6 +207,9 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
     after_failure : {'leave', 'retry'} or None
         What a failed fixation leaves untried (default its neighbourhood, the loop the
         first rows ran); None keeps both.
+    scan : {'paper', 'full'} or None
+        The ablation stage's scan (default the paper-mode run's head states); None keeps
+        both. Other stages ignore it.
     """
     rows = table[table["stage"] == stage]
     if quick is not None:
@@ -218,6 +227,8 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
                             ("fusion", fusion), ("continuation", continuation), ("after_failure", after_failure)):
             if value is not None and name in rows.columns:
                 rows = rows[rows[name] == value]
+    if stage == "ablation" and scan is not None and "scan" in rows.columns:
+        rows = rows[rows["scan"] == scan]
     return rows
 
 
@@ -579,7 +590,7 @@ def claim_k_of_n(claim, table: pd.DataFrame, *, failures: pd.DataFrame | None = 
         Claim-like (:class:`vsrlib.study.reproduce.Claim`): ``metric``, ``comparison``,
         ``threshold``, ``coverage_min`` (or None), ``quick`` (dict, the quick criterion)
         and ``sweep``, the selector: ``stage`` and ``column`` (the table's figure),
-        optionally ``mode``, ``coverage_column`` and ``fixations``.
+        optionally ``mode``, ``coverage_column``, ``fixations`` and ``scan`` (the ablation's).
     table : pandas.DataFrame
         The sweep's table.
     failures : pandas.DataFrame, optional
@@ -605,7 +616,8 @@ def claim_k_of_n(claim, table: pd.DataFrame, *, failures: pd.DataFrame | None = 
     """
     sel = _selection(claim, {"mode": mode})
     rows = select_rows(tidy_table(table), stage=sel["stage"], scene=scene, mode=sel.get("mode"),
-                       noise_sigma=noise_sigma, fixations=sel.get("fixations"), quick=quick).sort_values("seed")
+                       noise_sigma=noise_sigma, fixations=sel.get("fixations"), quick=quick,
+                       scan=sel.get("scan", ABLATION_SCAN_DEFAULT)).sort_values("seed")
     for column in (sel["column"], sel.get("coverage_column")):
         if column and len(rows) and column not in rows.columns:
             raise ValueError(f"claim {claim.metric!r}: the sweep's table has no column {column!r}")

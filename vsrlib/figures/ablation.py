@@ -215,15 +215,34 @@ def plot_ablation_accuracy(maps: dict, codes: dict, *, fixation_points=None, fie
     return fig
 
 
-_MAP_STYLE = {"integrated": ("paper mode", "tab:green"), "integrated_full_grid": ("full-grid mode", "darkgreen")}
+_MAP_STYLE = {"integrated": ("paper mode", "tab:green", "paper"),
+              "integrated_full_grid": ("full-grid mode", "darkgreen", "paper"),
+              "integrated_full": ("full mode, own scan", "tab:olive", "full")}
+"""Each integrated map's label, colour and the scan its single cues revisited."""
+_SCAN_CUE_STYLE = {"paper": ("best single cue, paper scan", CUE_COLOURS["focus"]),
+                   "full": ("best single cue, full mode's scan", "navajowhite")}
+
+
+def _coverage_bars(claims) -> list:
+    """(label, colour, value column, frame rows, map name or None): the bars of each scene, in order."""
+    present = [m for m in _MAP_STYLE if m in set(claims["integrated"])]
+    bars = []
+    for scan, (cue_label, cue_colour) in _SCAN_CUE_STYLE.items():
+        maps = [m for m in present if _MAP_STYLE[m][2] == scan]
+        for m in maps:
+            bars.append((_MAP_STYLE[m][0], _MAP_STYLE[m][1], "coverage_median", claims[claims["integrated"] == m], m))
+        if maps:
+            bars.append((cue_label, cue_colour, "best_single_cue_coverage_median",
+                         claims[claims["integrated"] == maps[0]], None))
+    return bars
 
 
 def plot_gallery_claims(claims, shared, *, title: str = "The abstract's claim on every scene of the sweep"):
-    """Per scene: coverage of both integrated maps beside the best single cue, and errors on shared cells.
+    """Per scene: coverage of the integrated maps beside the best single cue, and errors on shared cells.
 
-    Left, the median coverage over seeds of each integrated map and of the single cue of
-    highest median coverage, with the seeds on which the whole claim holds written beside
-    each map's bar (``k/n``). Right, per single cue compared on shared cells, the median
+    Left, the median coverage over seeds of each integrated map and, per scan, of the
+    single cue of highest median coverage over that scan, with the seeds on which the
+    whole claim holds written beside each map's bar (``k/n``). Right, per single cue compared on shared cells, the median
     ratio of the map's mean error to the cue's there (log scale; right of 1 the map is
     worse), with the seeds on which the map was no worse.
 
@@ -250,23 +269,21 @@ def plot_gallery_claims(claims, shared, *, title: str = "The abstract's claim on
                             f"(columns {', '.join(sorted(need))})")
     scenes = list(dict.fromkeys(claims["scene"]))
     rows = [(s, r) for s in scenes for r in shared[shared["scene"] == s].itertuples()]
-    fig, (left, right) = plt.subplots(1, 2, figsize=(15, max(0.9 * len(scenes), 0.22 * len(rows), 1.0) + 2.2))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(15, max(1.4 * len(scenes), 0.22 * len(rows), 1.0) + 2.2))
     y = np.arange(len(scenes))
-    height = 0.27
-    for i, integrated in enumerate(("integrated", "integrated_full_grid")):
-        label, colour = _MAP_STYLE[integrated]
-        part = claims[claims["integrated"] == integrated].set_index("scene").reindex(scenes)
-        values = part["coverage_median"].to_numpy(float)
-        left.barh(y + (i - 1) * height, np.nan_to_num(values), height, color=colour, label=label)
-        for yi, v, k, n in zip(y + (i - 1) * height, values, part["claim_holds"], part["seeds"]):
-            if math.isfinite(v):
-                left.text(v, yi, f" {v:.2f}, claim {int(k)}/{int(n)}", va="center", fontsize=8)
-    best = claims.drop_duplicates("scene").set_index("scene").reindex(scenes)
-    left.barh(y + height, np.nan_to_num(best["best_single_cue_coverage_median"].to_numpy(float)), height,
-              color=CUE_COLOURS["focus"], label="best single cue")
-    for yi, v, cue in zip(y + height, best["best_single_cue_coverage_median"], best["best_single_cue"]):
-        if math.isfinite(v):
-            left.text(v, yi, f" {v:.2f} ({cue})", va="center", fontsize=8)
+    bars = _coverage_bars(claims)
+    height = 0.84 / max(len(bars), 1)
+    for i, (label, colour, column, frame, integrated) in enumerate(bars):
+        part = frame.set_index("scene").reindex(scenes)
+        values = part[column].to_numpy(float)
+        yi = y + (i - (len(bars) - 1) / 2) * height
+        left.barh(yi, np.nan_to_num(values), height, color=colour, label=label)
+        for yk, v, row in zip(yi, values, part.itertuples()):
+            if not math.isfinite(v):
+                continue
+            text = (f" {v:.2f}, claim {int(row.claim_holds)}/{int(row.seeds)}" if integrated
+                    else f" {v:.2f} ({row.best_single_cue})")
+            left.text(v, yk, text, va="center", fontsize=7)
     left.set_yticks(y, scenes)
     left.invert_yaxis()
     left.set_xlim(0, 1.45)

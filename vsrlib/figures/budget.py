@@ -32,6 +32,10 @@ def _panels(n: int, *, width: float = 4.2, height: float = 3.2):
     return fig, list(axes.flat)[:n]
 
 
+_LOOP_COLOURS = ("C0", "C1", "C4", "C5")
+"""One colour per loop after a failure (C2 is the textured bound's, C3 the reference budget's)."""
+
+
 def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_fixations: int = 6,
                        textured: dict | None = None, title: str = ""):
     """Coverage after each fixation of the long runs, one panel per scene.
@@ -76,9 +80,10 @@ def plot_budget_curves(curves: pd.DataFrame, *, bounds=(0.85, 0.90), reference_f
             k = np.union1d(k, line["fixation"].to_numpy(int))
             name = f"after a failure: {loop}, " if loop and len(loops) > 1 else ""
             x = line["fixation"].to_numpy(int)
-            ax.fill_between(x, 100 * line["low"].astype(float), 100 * line["high"].astype(float), color=f"C{c}",
+            colour = _LOOP_COLOURS[c % len(_LOOP_COLOURS)]
+            ax.fill_between(x, 100 * line["low"].astype(float), 100 * line["high"].astype(float), color=colour,
                             alpha=0.2, label="lowest to highest seed" if c == 0 else None)
-            ax.plot(x, 100 * line["median"].astype(float), "o-", color=f"C{c}", ms=3,
+            ax.plot(x, 100 * line["median"].astype(float), "o-", color=colour, ms=3,
                     label=f"{name}median ({int(line['seeds'].max())} seeds)")
         for j, b in enumerate(bounds):
             ax.axhline(100 * b, color="k", ls="--", lw=0.8, alpha=0.4 + 0.3 * j)

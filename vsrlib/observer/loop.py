@@ -149,7 +149,7 @@ from vsrlib.observer.select.targets import (DEFAULT_STEP_RAD, WIDE_VIEW_HALF_WID
 
 __all__ = [
     "MODES", "ESTIMATIONS", "DEFAULT_STEPS_RAD", "DEFAULT_UNMAPPED_PER", "DEFAULT_MIN_NEW_CELLS",
-    "DEFAULT_UNPRODUCTIVE_RADIUS_RAD", "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
+    "DEFAULT_UNPRODUCTIVE_RADIUS_RAD", "FAILED_CAUSES", "MAX_STEP_RAD", "LOG_COLUMNS", "OCCLUSION_COLUMNS", "SelectionOptions", "Reconstruction", "RunSettings",
     "ScanState", "FixationStep", "field_mapped_fraction",
     "first_target", "directions_to_avoid", "choose_visible_target", "select_step", "fixate_step",
     "estimate_and_merge", "leave_tried_directions", "reconstruct",
@@ -178,6 +178,9 @@ DEFAULT_MIN_NEW_CELLS = 1000
 """A fixation that adds fewer new map cells than this is *unproductive* (cells of 0.1 deg:
 1000 cells are 10 square degrees, about 2 % of the view at 17.5 mm; the paper mode's first
 patch on the lab scene adds about 4700)."""
+FAILED_CAUSES = ("any", "registration")
+"""Values of ``SelectionOptions.failed_causes``: the failures after which only the tried
+directions are left (every failure, or only a failed vergence registration)."""
 DEFAULT_UNPRODUCTIVE_RADIUS_RAD = WIDE_VIEW_HALF_WIDTH_RAD
 """Candidates whose new viewing direction lies within this angle of the border point,
 target or fixation point of an unproductive fixation are not chosen again: half the view
@@ -260,6 +263,15 @@ class SelectionOptions:
         failed fixation as unproductive. A failure says nothing of the map's border there,
         and a wide radius round it can leave a reachable part of the field untried
         (measured on the corridor, notebook 08).
+    failed_causes : {'any', 'registration'}
+        Which failures leave only ``failed_radius``: every one ('any'), or only those of
+        the vergence registration ('registration'): focus and vergence ranges agreed,
+        so an in-focus surface is there and only the centre windows did not register (a
+        nearby point may). A failure of focus itself (no focus peak in either camera, no
+        range agreement, every point the focus ranges indicate tried: a blank surface,
+        or one nearer than the lens focuses) then leaves ``unproductive_radius``, since
+        its neighbourhood shows the same surface. Without ``failed_radius`` it has no
+        effect.
     unmapped_per : {'field', 'view'} or None
         Normalisation of criterion 8's unmapped share U (see
         :func:`vsrlib.observer.select.targets.unmapped_view_fraction`).
@@ -285,6 +297,7 @@ class SelectionOptions:
     min_new_cells: int = DEFAULT_MIN_NEW_CELLS
     unproductive_radius: float = DEFAULT_UNPRODUCTIVE_RADIUS_RAD
     failed_radius: float | None = None
+    failed_causes: str = "any"
     unmapped_per: str | None = None
     complete_fraction: float = 0.98
 
@@ -305,6 +318,8 @@ class SelectionOptions:
             "complete_fraction": check_number("complete_fraction", self.complete_fraction, lo=0.0, lo_open=True,
                                               hi=1.0),
         }
+        if self.failed_causes not in FAILED_CAUSES:
+            raise ValueError(f"failed_causes must be one of {FAILED_CAUSES}, got {self.failed_causes!r}")
         if self.unmapped_per not in (None, "field", "view"):
             raise ValueError(f"unmapped_per must be 'field' or 'view' (or None: the mode's), "
                              f"got {self.unmapped_per!r}")
@@ -318,10 +333,12 @@ class SelectionOptions:
         return replace(self, step=DEFAULT_STEPS_RAD[mode] if self.step is None else self.step,
                        unmapped_per=DEFAULT_UNMAPPED_PER[mode] if self.unmapped_per is None else self.unmapped_per)
 
-    def retrying_after_failure(self) -> "SelectionOptions":
+    def retrying_after_failure(self, causes: str = "any") -> "SelectionOptions":
         """These options with a failed fixation leaving only the directions it tried
-        (``failed_radius = exclude_radius``; the sweep's ``after_failure = "retry"``)."""
-        return replace(self, failed_radius=self.exclude_radius)
+        (``failed_radius = exclude_radius``): after any failure (the sweep's ``after_failure =
+        "retry"``) or only after a failed registration (``causes='registration'``, the sweep's
+        ``"retry_registration"``)."""
+        return replace(self, failed_radius=self.exclude_radius, failed_causes=causes)
 
 
 def field_mapped_fraction(surface_map: SurfaceMap, field=FIELD_OF_INTEREST_RAD) -> float:
@@ -1036,7 +1053,8 @@ def leave_tried_directions(settings: RunSettings, state: ScanState, step: Fixati
     border point and target is left for good and the scan moves on outward ("incrementally
     building up the global surface map"). A failed fixation counts as unproductive; with
     ``SelectionOptions.failed_radius`` it leaves that radius instead (a failure says nothing
-    of the border).
+    of the border), after every failure or only after a failed registration
+    (``SelectionOptions.failed_causes``).
 
     Parameters
     ----------
@@ -1055,7 +1073,10 @@ def leave_tried_directions(settings: RunSettings, state: ScanState, step: Fixati
     if step.k > 1 and step.choice and step.row["cells_new"] < options.min_new_cells:
         step.row["unproductive"] = True
         failed = step.record is None or not step.record.success
-        radius = options.failed_radius if failed and options.failed_radius is not None else options.unproductive_radius
+        # a registration that ran means focus and vergence agreed: the surface is there, in focus
+        cause_retried = options.failed_causes == "any" or (step.record is not None and step.record.ncc is not None)
+        retried = failed and options.failed_radius is not None and cause_retried
+        radius = options.failed_radius if retried else options.unproductive_radius
         state.exclude_known((step.choice.border_point_home, step.choice.target_home, fixated), radius)
 
 
@@ -1161,6 +1182,7 @@ def _parameters(settings: RunSettings) -> dict:
             "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
             # recorded when set: the rows and files of the loop before this option stay as they were
             **({"failed_radius_rad": s.failed_radius} if s.failed_radius is not None else {}),
+            **({"failed_causes": s.failed_causes} if s.failed_causes != "any" else {}),
             "fixation_options": settings.fixation_options, "stereo_options": settings.stereo_options,
             "unmapped_per": s.unmapped_per, "estimation": settings.estimation,
             "joint_weights": asdict(settings.joint_weights)}

@@ -36,6 +36,7 @@ import tempfile
 from pathlib import Path
 
 from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
+from vsrlib.observer.loop import FAILED_CAUSES
 from vsrlib.observer.map.surface_map import FUSIONS
 
 __all__ = ["DEFAULT_CALIBRATION", "FIGURE_NAMES", "save_reconstruction_figures", "write_reconstruction",
@@ -188,9 +189,12 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                    help="also match the continuation of the planes the seeded matching found, along each plane, "
                         "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
                         "no frame is added)")
-    p.add_argument("--retry-after-failure", action="store_true",
+    p.add_argument("--retry-after-failure", nargs="?", const="any", default=None, choices=FAILED_CAUSES,
+                   metavar="CAUSES",
                    help="a fixation that fails leaves only the directions it tried, not their whole "
-                        "neighbourhood as an unproductive fixation does (the sweep's after_failure = retry)")
+                        "neighbourhood as an unproductive fixation does: after any failure (no value, or 'any': "
+                        "the sweep's after_failure = retry) or only after a failed vergence registration "
+                        "('registration': after_failure = retry_registration)")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -342,8 +346,8 @@ def run(args) -> int:
         calibration = calibrate_for_fixation(seed=args.seed, quick=args.quick)
     world = VirtualHead(scene, seed=args.seed)
     selection = SelectionOptions(step=None if args.step_deg is None else math.radians(args.step_deg))
-    if args.retry_after_failure:
-        selection = selection.retrying_after_failure()
+    if args.retry_after_failure is not None:
+        selection = selection.retrying_after_failure(args.retry_after_failure)
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection,
                       stereo_options={"vergence_reset": not args.verged,

@@ -533,9 +533,11 @@ def _ablation_gallery_section(metrics: dict) -> list:
             continue
         lines += ["## The abstract's claim on every scene", "",
                   f"From notebook {name} on the sweep's ablation rows: per scene, on how many seeds the integrated "
-                  "map (paper mode, and the full-grid extension) covers more of the field within 1 % than every "
-                  "single cue over the same scan *and*, on the cells it shares with each cue (at least 1 000), has a "
-                  "mean error no worse than that cue's; where it does not, which part fails.", "",
+                  "map covers more of the field within 1 % than every single cue over the same scan *and*, on the "
+                  "cells it shares with each cue (at least 1 000), has a mean error no worse than that cue's; where "
+                  "it does not, which part fails. The maps: paper mode and the full-grid extension, the single cues "
+                  "revisiting paper mode's scan; and the integrated full mode (full grid with surface continuation), "
+                  "the single cues revisiting its own scan.", "",
                   gallery_claim_text(m["gallery"]) if m["gallery"] else "No ablation rows in the sweep's table yet.",
                   ""]
     return lines

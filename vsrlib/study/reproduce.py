@@ -409,13 +409,14 @@ SWEEP_SELECTOR_KEYS = {"stage": "the sweep's stage (focus, fixation, reconstruct
                        "mode": "only rows of this mode (paper or full_grid; stages that take a mode)",
                        "fixations": "only rows with this many fixations (the reconstruct stage's table holds the "
                                     "fixations a run tried there)",
-                       "gallery_modes": "check the claim on every scene of the sweep in these modes"}
+                       "gallery_modes": "check the claim on every scene of the sweep in these modes",
+                       "scan": "only ablation rows of this scan (paper or full; default paper)"}
 """The keys of a claim's ``sweep`` selector."""
 
 
 def _check_sweep_selector(path: Path, where: str, sel, *, has_floor: bool) -> None:
     """A claim's ``sweep = {...}``, checked against the sweep's stages and parameters."""
-    from vsrlib.study.sweep_config import STAGE_PARAMETERS
+    from vsrlib.study.sweep_config import SCANS, STAGE_PARAMETERS
 
     if not isinstance(sel, dict):
         _fail(path, where, f"sweep = {sel!r}: expected a table {{stage = ..., column = ...}}")
@@ -430,7 +431,7 @@ def _check_sweep_selector(path: Path, where: str, sel, *, has_floor: bool) -> No
         _fail(path, f"{where}.sweep", f"stage = {stage!r}: expected one of {', '.join(sorted(STAGE_PARAMETERS))}")
     if has_floor and not sel.get("coverage_column"):
         _fail(path, f"{where}.sweep", "the claim has a coverage floor: name its column (coverage_column)")
-    for key in ("mode", "fixations", "gallery_modes"):
+    for key in ("mode", "fixations", "gallery_modes", "scan"):
         taken = "mode" if key == "gallery_modes" else key
         if key in sel and taken not in STAGE_PARAMETERS[stage]:
             _fail(path, f"{where}.sweep", f"{key}: stage {stage!r} takes no {taken}")
@@ -438,6 +439,8 @@ def _check_sweep_selector(path: Path, where: str, sel, *, has_floor: bool) -> No
     if not isinstance(sel.get("gallery_modes", []), list) or any(m not in ("paper", "full_grid") for m in modes):
         _fail(path, f"{where}.sweep", f"mode = {sel.get('mode')!r}, gallery_modes = {sel.get('gallery_modes')!r}: "
                                       "modes are 'paper' or 'full_grid' (gallery_modes a list)")
+    if "scan" in sel and sel["scan"] not in SCANS:
+        _fail(path, f"{where}.sweep", f"scan = {sel['scan']!r}: expected one of {', '.join(SCANS)}")
     if "fixations" in sel and not (isinstance(sel["fixations"], int) and not isinstance(sel["fixations"], bool)
                                    and sel["fixations"] >= 1):
         _fail(path, f"{where}.sweep", f"fixations = {sel['fixations']!r}: expected an integer >= 1")

@@ -23,6 +23,7 @@ product of its lists::
     fusion = ["confidence", "inverse_variance"]   # how the map fuses a cell's estimates
     continuation = ["none", "planes"]      # stereo alone, or also the matched planes' continuation
     after_failure = ["leave", "retry"]     # a failed fixation's neighbourhood: left like an unproductive one, or not
+                                           # ("retry_registration": not, when only its registration failed)
     scan = ["paper", "full"]               # ablation: the scan the single cues revisit (paper mode, the full mode)
 
 A parameter a stage does not take is an error that names it; one the block leaves out
@@ -73,10 +74,12 @@ continuation of the planes it matched, matched along each plane
 (``estimate_local_surface(continuation=CONTINUATION_PLANES)``, the surface-smoothness
 criterion of Section 4.1.2)."""
 
-AFTER_FAILURE = ("leave", "retry")
+AFTER_FAILURE = ("leave", "retry", "retry_registration")
 """Values of ``after_failure``: a fixation that failed leaves its neighbourhood untried for
 good like an unproductive one ("leave", the loop of the rows before), or only the directions
-it tried ("retry": ``SelectionOptions().retrying_after_failure()``)."""
+it tried ("retry": ``SelectionOptions().retrying_after_failure()``), or only the directions
+it tried when its vergence registration failed and its neighbourhood when focus itself failed
+("retry_registration": ``retrying_after_failure("registration")``)."""
 
 SCANS = ("paper", "full")
 """Values of the ablation's ``scan``: the single cues revisit the paper-mode run's head states

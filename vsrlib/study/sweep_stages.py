@@ -22,9 +22,12 @@ so a row's names are the notebook's ``metrics.json`` names:
   its ``continuation`` parameter ``none`` (the paper's matching) or ``planes`` (also the
   continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`); its
   ``after_failure`` parameter ``leave`` (a failed fixation leaves its neighbourhood like an
-  unproductive one) or ``retry`` (only the directions it tried).
-* ``ablation`` (notebook 07): every single cue beside both integrated maps (paper and
-  full-grid mode), and the abstract's claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`).
+  unproductive one), ``retry`` (only the directions it tried) or ``retry_registration`` (only
+  those when its registration failed, its neighbourhood when focus failed).
+* ``ablation`` (notebook 07): every single cue beside the integrated maps, and the abstract's
+  claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`); its ``scan`` parameter
+  ``paper`` (the cues revisit the paper-mode run's head states; paper and full-grid maps) or
+  ``full`` (they revisit those of the integrated full mode, full grid with continuation).
 
 :func:`run_task` never raises: a failing task returns its traceback, so that one bad task
 does not stop a sweep. No timings are in a row (they go to the sweep's timings file), so
@@ -157,8 +160,8 @@ def _reconstruct(task: dict, payload: dict) -> dict:
                       "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     selection = SelectionOptions()
-    if task.get("after_failure") == "retry":
-        selection = selection.retrying_after_failure()
+    if task.get("after_failure") in ("retry", "retry_registration"):
+        selection = selection.retrying_after_failure("any" if task["after_failure"] == "retry" else "registration")
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, selection=selection,
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
