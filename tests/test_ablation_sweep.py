@@ -150,3 +150,28 @@ def test_the_full_mode_is_compared_with_the_single_cues_of_its_own_scan(tmp_path
     assert "the full mode on its own scan holds on 1 of 2 seeds" in eas.gallery_claim_text(
         eas.gallery_claim_metrics(claims))
     assert len(eas.ablation_rows(table, scan="full")) == 2 and len(eas.ablation_rows(table)) == 2
+
+
+def test_the_committed_full_scan_rows_ran_the_same_loop_as_the_continuation_rows():
+    """The committed sweep: the ablation's integrated full mode is the full grid with continuation, row for row.
+
+    Its coverage on every scene and seed equals that of the reconstruct stage's six-fixation
+    continuation row of the same scene and seed (the same loop on the same world), so the
+    ablation's claim is about the loop notebooks 08 and 09 report.
+    """
+    from vsrlib.evaluate.sweep_summary import read_sweep_table, select_rows
+    from vsrlib.study.reproduce import REPO_ROOT
+
+    path = REPO_ROOT / "results" / "sweep" / "gallery" / "table.csv"
+    if not path.is_file():
+        pytest.skip("no committed sweep table")
+    table = read_sweep_table(path)
+    full = select_rows(table, stage="ablation", scan="full", noise_sigma=1.0)
+    if full.empty:
+        pytest.skip("the committed sweep has no full-scan ablation rows")
+    loop = select_rows(table, stage="reconstruct", mode="full_grid", continuation="planes", fixations=6,
+                       noise_sigma=1.0).set_index(["scene_name", "seed"])["coverage"]
+    ablation = full.set_index(["scene_name", "seed"])["ablation.integrated_full.coverage"]
+    both = ablation.to_frame("ablation").join(loop.to_frame("loop"), how="inner")
+    assert len(both) == len(full)
+    assert (both["ablation"] == both["loop"]).all()

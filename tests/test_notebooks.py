@@ -104,6 +104,7 @@ seed = 0
 mode = "full_grid"
 fixations = 2
 continuation = "planes"
+after_failure = ["leave", "retry_registration"]
 
 [[grid]]
 stage = "reconstruct"
@@ -134,9 +135,9 @@ def _lab_without_barrel(folder):
 def quick_sweep(tmp_path_factory):
     """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
-    image-structure targets and the joint criterion; with surface continuation, one and two fixations: 08's
-    fixation budget) and of the lab without its barrel, and one-fixation ablations of the lab (on paper mode's scan
-    and on the full mode's own)."""
+    image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
+    with both rules after a failure: 08's fixation budget) and of the lab without its barrel, and one-fixation
+    ablations of the lab (on paper mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -487,11 +488,11 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 13 reconstructions (one verged, one with
-    # image-structure targets, one joint, two full-grid with surface continuation, which the summaries of the
+    # every row of the table was read, none failed: 6 focus tasks, 14 reconstructions (one verged, one with
+    # image-structure targets, one joint, three full-grid with surface continuation, which the summaries of the
     # paper's loop leave out: lab paper and full grid still have 2 seeds each), two ablations (both scans)
-    assert m["rows_read"] == len(raw) == 21 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 13, "ablation": 2}
+    assert m["rows_read"] == len(raw) == 22 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 14, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -538,9 +539,15 @@ def _check_budget(m, raw, out):
     import pandas as pd
 
     assert m["budget_fixations"] == 2 and m["reference_fixations"] == 1
-    assert m["budget_retry"] == {} == m["budget_retry_registration"]   # the quick sweep has no row retrying after a failure
+    assert m["budget_after_failure"] == "retry_registration"
+    assert m["budget_by_loop"]["retry"] == {}       # the quick sweep has no row retrying after every failure
     grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
-    one, two = (grown[grown["fixations"] == n].iloc[0] for n in (1, 2))
+    by_cause = grown["after_failure"] == "retry_registration"
+    one = grown[(grown["fixations"] == 1) & ~by_cause].iloc[0]
+    two = grown[(grown["fixations"] == 2) & by_cause].iloc[0]
+    # no fixation failed on the lab: the rule after a failure changed nothing, row for row
+    assert two["coverage"] == grown[(grown["fixations"] == 2) & ~by_cause].iloc[0]["coverage"]
+    assert m["budget_by_loop"]["leave"]["lab"]["coverage"] == pytest.approx(two["coverage"], rel=1e-9)
     lab = m["budget"]["lab"]
     # the same code made both rows, so the long run begins with the short one: its coverage after one
     # fixation is the short run's, and the frames it adds are its second fixation's (measured: 0.201 -> 0.40)

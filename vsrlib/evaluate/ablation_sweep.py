@@ -218,6 +218,10 @@ _MAP_NAMES = {"integrated": "paper mode", "integrated_full_grid": "full-grid mod
               "integrated_full": "the full mode on its own scan"}
 
 
+def _map_order(name: str) -> int:
+    return INTEGRATED_MAPS.index(name) if name in INTEGRATED_MAPS else len(INTEGRATED_MAPS)
+
+
 def gallery_claim_text(gallery: dict) -> str:
     """Markdown, one bullet per scene: on how many seeds the abstract's claim holds, per map, and why not.
 
@@ -231,7 +235,8 @@ def gallery_claim_text(gallery: dict) -> str:
     lines = []
     for scene, maps in gallery.items():
         parts = []
-        for integrated, m in maps.items():
+        # the maps in the claim table's order (metrics.json sorts its keys)
+        for integrated, m in sorted(maps.items(), key=lambda item: _map_order(item[0])):
             n, k = m["seeds"], m["claim_holds"]
             verdict = (f"holds on every seed ({n})" if k == n else "holds on none" if k == 0
                        else f"holds on {k} of {n} seeds")
