@@ -200,16 +200,24 @@ def choose(driver, menu: str, item: str, shot: str) -> None:
     _wait(entry, 20, f"{menu} > {item}", driver, shot)[0].click()
 
 
-def _accept_kernel_dialog(driver) -> bool:
+def _select_kernel_in_dialog(driver) -> bool:
     """Under load JupyterLab may ask which kernel to start ("Select Kernel", the notebook's own
-    preselected); a person clicks Select, and so does the test. Never reports the kernel ready."""
+    preselected); a person clicks Select, and so does the test. True when it clicked."""
     from selenium.webdriver.common.by import By
 
+    clicked = False
     for dialog in driver.find_elements(By.CSS_SELECTOR, ".jp-Dialog"):
         if "Kernel" in dialog.text:
             buttons = dialog.find_elements(By.CSS_SELECTOR, ".jp-Dialog-button.jp-mod-accept")
             if buttons:
                 buttons[0].click()
+                clicked = True
+    return clicked
+
+
+def _accept_kernel_dialog(driver) -> bool:
+    """:func:`_select_kernel_in_dialog`, for a wait on the kernel: never reports it ready."""
+    _select_kernel_in_dialog(driver)
     return False
 
 
@@ -222,15 +230,25 @@ def open_and_run_all(driver, base: str, name: str) -> None:
     _wait(lambda: _accept_kernel_dialog(driver) or _kernel_status(driver) == "idle", 180, f"the kernel of {name}",
           driver, name)
     choose(driver, "Run", "Run All Cells", name)
+    asked = {"kernel": False}
 
     def executed(prompt):
         return prompt.startswith("[") and prompt[1:-2].strip().isdigit()
 
     def finished():
-        # every cell ran, or the run stopped at a cell that raised (JupyterLab runs no further)
+        # the kernel dialog can also come after Run All was chosen (seen under load): then no cell
+        # ran, and a person selects the kernel and runs all again
+        if _select_kernel_in_dialog(driver):
+            asked["kernel"] = True
+            return False
         prompts = _prompts(driver)
         if not prompts or any("*" in p for p in prompts) or _kernel_status(driver) != "idle":
             return False
+        if asked["kernel"] and not any(map(executed, prompts)):
+            asked["kernel"] = False
+            choose(driver, "Run", "Run All Cells", name)
+            return False
+        # every cell ran, or the run stopped at a cell that raised (JupyterLab runs no further)
         return all(map(executed, prompts)) or (any(map(executed, prompts)) and error_outputs(driver))
 
     _wait(finished, RUN_ALL_TIMEOUT_S, f"all cells of {name} to run", driver, name)
