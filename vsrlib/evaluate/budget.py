@@ -83,24 +83,26 @@ def bound_name(bound: float) -> str:
     return f"fixations_to_{_percent(bound)}"
 
 
-def _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure="leave"):
+def _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure="leave",
+                    visibility="none"):
     """The reconstruct rows of one budget (fixations asked) and loop variant."""
     rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
-                       continuation=continuation, after_failure=after_failure)
+                       continuation=continuation, after_failure=after_failure, visibility=visibility)
     return rows[rows["fixations"] == fixations]
 
 
 def budget_scene_files(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
                        continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
-                       after_failure: str = "leave") -> dict:
+                       after_failure: str = "leave", visibility: str = "none") -> dict:
     """``{scene name: scene file as the table names it}`` of the long runs, in the table's order."""
-    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure, visibility)
     return dict(zip(picked["scene_name"], picked["scene"]))
 
 
 def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations: int = PAPER_FIXATIONS,
                 mode: str = "full_grid", continuation: str = "planes", noise_sigma: float = 1.0,
-                bounds=(0.85, 0.90), quick: bool | None = False, after_failure: str = "leave") -> pd.DataFrame:
+                bounds=(0.85, 0.90), quick: bool | None = False, after_failure: str = "leave",
+                visibility: str = "none") -> pd.DataFrame:
     """Per scene and seed, the long run beside the reference run of the same task otherwise.
 
     Parameters
@@ -122,6 +124,9 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
         The long runs' rule after a failed fixation (the sweep's ``after_failure``); the
         reference rows are always the loop the six-fixation rows ran ('leave'), so for
         the others they agree only where no retried failure changed the first fixations.
+    visibility : {'none', 'home'}
+        The long runs' map: every point kept, or only those home sees (the sweep's
+        ``visibility``); the reference rows are always 'none'.
 
     Returns
     -------
@@ -141,7 +146,7 @@ def budget_rows(table: pd.DataFrame, *, fixations: int = 12, reference_fixations
     """
     _check_budget(fixations, reference_fixations)
     bounds = _check_bounds(bounds)
-    long_rows = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    long_rows = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure, visibility)
     ref_rows = _rows_of_budget(table, reference_fixations, mode, continuation, noise_sigma, quick)
     records = []
     scene_order = {name: k for k, name in enumerate(dict.fromkeys(long_rows["scene_name"]))}
@@ -222,7 +227,7 @@ def budget_summary(rows: pd.DataFrame, *, bounds=(0.85, 0.90)) -> pd.DataFrame:
 
 def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
                   continuation: str = "planes", noise_sigma: float = 1.0, quick: bool | None = False,
-                  after_failure=AFTER_FAILURE_LOOPS) -> pd.DataFrame:
+                  after_failure=AFTER_FAILURE_LOOPS, visibility: str = "none") -> pd.DataFrame:
     """Per scene and fixation, the median, lowest and highest coverage over the long runs' seeds.
 
     Parameters
@@ -231,6 +236,8 @@ def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full
         The sweep's table; the other parameters select the long rows as :func:`budget_rows` does.
     after_failure : str or sequence of str
         The loops drawn (those with rows), each its own curves.
+    visibility : {'none', 'home'}
+        The long runs' map (the sweep's ``visibility``).
 
     Returns
     -------
@@ -243,7 +250,7 @@ def budget_curves(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full
     loops = [after_failure] if isinstance(after_failure, str) else list(after_failure)
     records = []
     for loop in loops:
-        picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, loop)
+        picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, loop, visibility)
         for scene in dict.fromkeys(picked["scene_name"]):
             curves = [coverage_list(v) for v in picked.loc[picked["scene_name"] == scene, "coverage_by_fixation"]]
             curves = [c for c in curves if c]
@@ -268,7 +275,8 @@ def budget_metrics(summary: pd.DataFrame) -> dict:
 
 def budget_object_coverage(table: pd.DataFrame, *, fixations: int = 12, mode: str = "full_grid",
                            continuation: str = "planes", noise_sigma: float = 1.0,
-                           quick: bool | None = False, after_failure: str = "leave") -> dict:
+                           quick: bool | None = False, after_failure: str = "leave",
+                           visibility: str = "none") -> dict:
     """Per scene, the median over the long runs' seeds of each object's coverage.
 
     Returns
@@ -277,7 +285,7 @@ def budget_object_coverage(table: pd.DataFrame, *, fixations: int = 12, mode: st
         ``{scene: {object: median of coverage_by_object.<object> (0..1)}}``, for the
         objects with a figure (an object with no direction in the field has none).
     """
-    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure)
+    picked = _rows_of_budget(table, fixations, mode, continuation, noise_sigma, quick, after_failure, visibility)
     prefix = "coverage_by_object."
     out = {}
     for scene in dict.fromkeys(picked["scene_name"]):

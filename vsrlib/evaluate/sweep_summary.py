@@ -54,7 +54,7 @@ PAPER_FIXATIONS = 6
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none", "after_failure": "leave"}
+                    "continuation": "none", "after_failure": "leave", "visibility": "none"}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
@@ -176,7 +176,7 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
                 quick: bool | None = False, stereo: str | None = "reset", targets: str | None = "geometry",
                 estimation: str | None = "two_step", fusion: str | None = "confidence",
                 continuation: str | None = "none", after_failure: str | None = "leave",
-                scan: str | None = ABLATION_SCAN_DEFAULT) -> pd.DataFrame:
+                scan: str | None = ABLATION_SCAN_DEFAULT, visibility: str | None = "none") -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -204,9 +204,12 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         Its map's fusion (default by confidence); None keeps both.
     continuation : {'none', 'planes'} or None
         Its stereo's surface continuation (default none, the paper's); None keeps both.
-    after_failure : {'leave', 'retry'} or None
+    after_failure : {'leave', 'retry', 'retry_registration'} or None
         What a failed fixation leaves untried (default its neighbourhood, the loop the
-        first rows ran); None keeps both.
+        first rows ran); None keeps all.
+    visibility : {'none', 'home'} or None
+        Which points its map merged: all the merge filter kept (default, the paper's) or
+        only those the home origin sees; None keeps both.
     scan : {'paper', 'full'} or None
         The ablation stage's scan (default the paper-mode run's head states); None keeps
         both. Other stages ignore it.
@@ -224,7 +227,8 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         rows = rows[rows["fixations"] == fixations]
     if stage == "reconstruct":
         for name, value in (("stereo", stereo), ("targets", targets), ("estimation", estimation),
-                            ("fusion", fusion), ("continuation", continuation), ("after_failure", after_failure)):
+                            ("fusion", fusion), ("continuation", continuation), ("after_failure", after_failure),
+                            ("visibility", visibility)):
             if value is not None and name in rows.columns:
                 rows = rows[rows[name] == value]
     if stage == "ablation" and scan is not None and "scan" in rows.columns:

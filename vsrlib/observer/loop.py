@@ -1179,7 +1179,8 @@ def _parameters(settings: RunSettings) -> dict:
             "exclude_radius_rad": s.exclude_radius, "clearance_rad": s.clearance,
             "complete_fraction": s.complete_fraction, "k4": w.k4, "k5": w.k5, "k6": w.k6,
             "min_new_cells": s.min_new_cells,
-            "unproductive_radius_rad": s.unproductive_radius, **asdict(settings.merge_filter),
+            "unproductive_radius_rad": s.unproductive_radius,
+            **{k: v for k, v in asdict(settings.merge_filter).items() if k != "home_visibility" or v},
             # recorded when set: the rows and files of the loop before this option stay as they were
             **({"failed_radius_rad": s.failed_radius} if s.failed_radius is not None else {}),
             **({"failed_causes": s.failed_causes} if s.failed_causes != "any" else {}),

@@ -189,6 +189,12 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                    help="also match the continuation of the planes the seeded matching found, along each plane, "
                         "on the same pair (the surface-smoothness criterion of Section 4.1.2, an extension; "
                         "no frame is added)")
+    p.add_argument("--home-visibility", action="store_true",
+                   help="merge only the points the home origin (the map's viewpoint) sees: a point the left "
+                        "camera sees beside a nearer surface that hides it from home is left out, and a fine "
+                        "lattice of focus windows (16 px every 8 px, on the focus grid's own frames) seeds "
+                        "stereo on surfaces too thin for the 10 x 10 grid, so that they are seen to hide "
+                        "(an extension; the sweep's visibility = home)")
     p.add_argument("--retry-after-failure", nargs="?", const="any", default=None, choices=FAILED_CAUSES,
                    metavar="CAUSES",
                    help="a fixation that fails leaves only the directions it tried, not their whole "
@@ -280,6 +286,8 @@ def _check_arguments(args):
     from vsrlib.observer.select.targets import TargetWeights
     from vsrlib.world.scene import SceneError, load_scene
 
+    if args.home_visibility and args.verged:
+        return _fail("--home-visibility needs the parallel pair: it cannot be combined with --verged")
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         return _fail(f"--scene {str(scene_path)!r}: no such scene file")
@@ -339,6 +347,8 @@ def run(args) -> int:
 
     from vsrlib.evaluate.fixation import calibrate_for_fixation
     from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
+    from vsrlib.observer.estimate.merge_filter import MergeFilterOptions
+    from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
     from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.world.render import VirtualHead
 
@@ -351,7 +361,9 @@ def run(args) -> int:
     rec = reconstruct(world.device, calibration, fixations=args.fixations, mode=args.mode, weights=weights,
                       selection=selection,
                       stereo_options={"vergence_reset": not args.verged,
-                                      "continuation": CONTINUATION_PLANES if args.continuation else 0},
+                                      "continuation": CONTINUATION_PLANES if args.continuation else 0,
+                                      **({"fine_grid": FINE_GRID} if args.home_visibility else {})},
+                      merge_filter=MergeFilterOptions(home_visibility=args.home_visibility),
                       estimation="joint" if args.joint else "two_step", fusion=args.fusion,
                       progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)

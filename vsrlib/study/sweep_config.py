@@ -25,6 +25,7 @@ product of its lists::
     after_failure = ["leave", "retry"]     # a failed fixation's neighbourhood: left like an unproductive one, or not
                                            # ("retry_registration": not, when only its registration failed)
     scan = ["paper", "full"]               # ablation: the scan the single cues revisit (paper mode, the full mode)
+    visibility = ["none", "home"]          # the map's points as merged, or only those home sees (fine focus lattice)
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -48,14 +49,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
-           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "SweepConfigError", "SweepConfig", "load_sweep_config",
-           "expand_block", "task_id", "complete_task"]
+           "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "VISIBILITIES", "SweepConfigError", "SweepConfig",
+           "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
 STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation", "fusion", "continuation", "after_failure", "scan")
+                     "estimation", "fusion", "continuation", "after_failure", "scan", "visibility")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -87,18 +88,26 @@ SCANS = ("paper", "full")
 surface continuation, :func:`vsrlib.observer.ablation.run_integrated_full`), compared with it.
 (The same as ``vsrlib.observer.ablation.SCANS``; the tests check that they agree.)"""
 
+VISIBILITIES = ("none", "home")
+"""Values of ``visibility``: every point the merge filter keeps goes into the map (the paper's
+merge), or only those the home origin sees, the map's own viewpoint ("home":
+``MergeFilterOptions(home_visibility=True)``), with the fine focus lattice as one more stereo
+hypothesis (``estimate_local_surface(fine_grid=FINE_GRID)``), which ranges thin surfaces and so
+says what they hide."""
+
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
                     "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none", "after_failure": "leave"},
+                    "continuation": "none", "after_failure": "leave", "visibility": "none"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6, "scan": "paper"},
 }
 """Each stage's parameters and their defaults."""
 
-LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure", "scan")
+LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure", "scan",
+                    "visibility")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -210,6 +219,8 @@ def _check_value(name: str, value, where: str):
         _fail(where, f"after_failure must be one of {list(AFTER_FAILURE)}, got {value!r}")
     if name == "scan" and value not in SCANS:
         _fail(where, f"scan must be one of {list(SCANS)}, got {value!r}")
+    if name == "visibility" and value not in VISIBILITIES:
+        _fail(where, f"visibility must be one of {list(VISIBILITIES)}, got {value!r}")
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

@@ -23,7 +23,10 @@ so a row's names are the notebook's ``metrics.json`` names:
   continuation of the matched planes, :mod:`vsrlib.observer.estimate.continuation`); its
   ``after_failure`` parameter ``leave`` (a failed fixation leaves its neighbourhood like an
   unproductive one), ``retry`` (only the directions it tried) or ``retry_registration`` (only
-  those when its registration failed, its neighbourhood when focus failed).
+  those when its registration failed, its neighbourhood when focus failed); its ``visibility``
+  parameter ``none`` (every point the merge filter keeps) or ``home`` (only those the home
+  origin sees, with the fine focus lattice as one more hypothesis:
+  :func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`).
 * ``ablation`` (notebook 07): every single cue beside the integrated maps, and the abstract's
   claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`); its ``scan`` parameter
   ``paper`` (the cues revisit the paper-mode run's head states; paper and full-grid maps) or
@@ -155,6 +158,8 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
     from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
+    from vsrlib.observer.estimate.merge_filter import MergeFilterOptions
+    from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
 
     stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset",
                       "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}
@@ -162,8 +167,12 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     selection = SelectionOptions()
     if task.get("after_failure") in ("retry", "retry_registration"):
         selection = selection.retrying_after_failure("any" if task["after_failure"] == "retry" else "registration")
+    home = task.get("visibility") == "home"
+    if home:
+        stereo_options["fine_grid"] = FINE_GRID
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, selection=selection,
+                      merge_filter=MergeFilterOptions(home_visibility=home),
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
                       progress=False)
     metrics = reconstruction_metrics(world, run)

@@ -33,7 +33,7 @@ from vsrlib.observer.cues.focus_criteria import (IMMERKAER_MASK, MIN_TEXTURE_SNR
 from vsrlib.observer.cues.focus_peak import CORE_BLUR_PX, blur_px_per_step, fit_peak_near, prominence
 from vsrlib.observer.cues.focus_search import move_focus
 
-__all__ = ["FocusGrid", "focus_grid", "grid_windows", "default_grid_steps", "cell_values"]
+__all__ = ["FocusGrid", "focus_grid", "grid_windows", "overlapping_windows", "default_grid_steps", "cell_values"]
 
 
 @dataclass
@@ -58,6 +58,10 @@ class FocusGrid:
         The focus steps swept.
     values : (k, n, m) ndarray
         Criterion of every cell at every swept step.
+    criterion : str
+    fine : FocusGrid or None
+        A finer grid measured on the same sweep's frames (``focus_grid(fine_grid=...)``:
+        no frame of its own, so its ``frames`` is 0); None unless asked for.
     """
 
     depth_m: np.ndarray
@@ -69,6 +73,7 @@ class FocusGrid:
     sweep_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
     criterion: str = "tenengrad"
+    fine: "FocusGrid | None" = None
 
 
 def grid_windows(grid=(10, 10), size: int = SENSOR_PX) -> list[tuple]:
@@ -94,6 +99,38 @@ def grid_windows(grid=(10, 10), size: int = SENSOR_PX) -> list[tuple]:
     ce = np.round(np.linspace(0, size, m + 1)).astype(int)
     return [(int(re[i]), int(ce[j]), int(re[i + 1] - re[i]), int(ce[j + 1] - ce[j]))
             for i in range(n) for j in range(m)]
+
+
+def overlapping_windows(grid=(63, 63), size: int = SENSOR_PX) -> list[tuple]:
+    """Windows (row, col, height, width) of an n x m lattice overlapping by half, row-major.
+
+    Each window is twice the lattice's spacing ``size / (n + 1)`` high (and likewise
+    wide), so every thin vertical or horizontal band at least one window wide lies
+    wholly inside some window: (63, 63) gives 16 px windows every 8 px, and a pole 18
+    px wide fills one whatever its position (a 16 px tiling may cut it in two halves,
+    each mixed with the wall behind).
+
+    Parameters
+    ----------
+    grid : (int, int)
+        Rows and columns of the lattice; windows of at least 8 px.
+    size : int
+        Side of the frame (px).
+
+    Returns
+    -------
+    list of (int, int, int, int)
+        n * m windows, px.
+    """
+    n, m = check_grid_shape("grid", grid)
+    limit = 2 * size // MIN_WINDOW_PX - 1
+    if not (1 <= n <= limit and 1 <= m <= limit):
+        raise ValueError(f"overlapping grid {grid!r} must have 1..{limit} rows and columns "
+                         f"(windows of at least {MIN_WINDOW_PX} px)")
+    h, w = (int(round(2 * size / (k + 1))) for k in (n, m))
+    r0 = np.round(np.linspace(0, size - h, n)).astype(int)
+    c0 = np.round(np.linspace(0, size - w, m)).astype(int)
+    return [(int(r), int(c), h, w) for r in r0 for c in c0]
 
 
 def default_grid_steps(calibration: FocusCalibration, f_number: float, *, min_frames: int = 11,
@@ -158,7 +195,8 @@ def cell_values(frame, cells, grid, criterion) -> tuple[np.ndarray, np.ndarray]:
 
 
 def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10), steps=None,
-               criterion="tenengrad", min_prominence: float = 0.2, peak_model: str = "lorentzian") -> FocusGrid:
+               criterion="tenengrad", min_prominence: float = 0.2, peak_model: str = "lorentzian",
+               fine_grid=None) -> FocusGrid:
     """Focus depth for every cell of an n x m grid, from one sweep of full frames.
 
     At each focus step of the sweep one full frame is grabbed; every cell's criterion is
@@ -183,6 +221,11 @@ def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10)
         A cell whose criterion varies by less than this (1 - min/max) has no peak; so has a
         cell without texture (variance below MIN_TEXTURE_SNR x its noise variance).
     peak_model : {'lorentzian', 'gaussian'}
+    fine_grid : (int, int), optional
+        Also a fine lattice of windows overlapping by half (:func:`overlapping_windows`),
+        measured on the same frames: narrow windows see a surface too thin for a coarse
+        cell (a pole 18 px wide in a 51 px cell), at no frame's cost. Returned as the
+        grid's ``fine``.
 
     Returns
     -------
@@ -199,6 +242,10 @@ def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10)
         raise TypeError(f"calibration must be a LensCalibration, got {type(calibration).__name__}")
     cells = grid_windows(grid)
     n, m = grid
+    layouts = [(cells, (n, m))]
+    if fine_grid is not None:
+        fine_grid = check_grid_shape("fine_grid", fine_grid)
+        layouts.append((overlapping_windows(fine_grid), fine_grid))
     state0 = device.state
     cal = calibration.at(state0.zoom)
     if steps is None:
@@ -206,30 +253,37 @@ def focus_grid(device, side: str, calibration: LensCalibration, *, grid=(10, 10)
     steps = np.unique(check_focus_steps("steps", steps))
     if steps.size < 3:
         raise ValueError(f"a focus grid sweep needs at least 3 distinct steps, got {steps.tolist()}")
-    values, snr = _sweep_cells(device, side, steps, cells, (n, m), crit)
-    peak, conf = _cell_peaks(values, snr, steps, half_width=CORE_BLUR_PX / blur_px_per_step(cal, state0.f_number),
-                             min_prominence=min_prominence, peak_model=peak_model)
-    depth = np.where(np.isfinite(peak), cal.distance(np.nan_to_num(peak, nan=0.0)), np.nan)
-    return FocusGrid(depth_m=depth, confidence=conf, steps=peak, cell_windows=cells, frames=int(steps.size),
-                     grid=(n, m), sweep_steps=steps, values=values, criterion=name)
+    swept = _sweep_cells(device, side, steps, layouts, crit)
+    half_width = CORE_BLUR_PX / blur_px_per_step(cal, state0.f_number)
+    grids = []
+    for (layout_cells, shape), (values, snr) in zip(layouts, swept):
+        peak, conf = _cell_peaks(values, snr, steps, half_width=half_width, min_prominence=min_prominence,
+                                 peak_model=peak_model)
+        depth = np.where(np.isfinite(peak), cal.distance(np.nan_to_num(peak, nan=0.0)), np.nan)
+        grids.append(FocusGrid(depth_m=depth, confidence=conf, steps=peak, cell_windows=layout_cells,
+                               frames=int(steps.size) if not grids else 0, grid=tuple(shape), sweep_steps=steps,
+                               values=values, criterion=name))
+    if len(grids) > 1:
+        grids[0].fine = grids[1]
+    return grids[0]
 
 
-def _sweep_cells(device, side: str, steps: np.ndarray, cells, grid, criterion) -> tuple[np.ndarray, np.ndarray]:
-    """One full frame per focus step: every cell's criterion (k, n, m), its largest texture SNR (n, m).
+def _sweep_cells(device, side: str, steps: np.ndarray, layouts, criterion) -> list:
+    """One full frame per focus step: for each layout ``(cells, (n, m))``, every cell's criterion
+    (k, n, m) and its largest texture SNR (n, m), as a list of pairs.
 
     The focus motor is returned to where it was.
     """
-    n, m = grid
     start = device.state.focus(side)
-    values = np.empty((steps.size, n, m))
-    snr = np.zeros((n, m))
+    out = [(np.empty((steps.size, *shape)), np.zeros(shape)) for _, shape in layouts]
     for k, s in enumerate(steps):
         move_focus(device, side, s)
         frame = device.grab(side)
-        values[k], frame_snr = cell_values(frame, cells, (n, m), criterion)
-        np.maximum(snr, frame_snr, out=snr)
+        for (cells, shape), (values, snr) in zip(layouts, out):
+            values[k], frame_snr = cell_values(frame, cells, shape, criterion)
+            np.maximum(snr, frame_snr, out=snr)
     move_focus(device, side, start)
-    return values, snr
+    return out
 
 
 def _cell_peaks(values: np.ndarray, snr: np.ndarray, steps: np.ndarray, *, half_width: float,

@@ -33,8 +33,8 @@ from vsrlib.observer.cues.matching.census import smoothed_census
 from vsrlib.observer.cues.matching.result import MatchResult
 from vsrlib.observer.cues.matching.seeded import match_seeded
 
-__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "check_hypotheses", "hypothesis_priors", "local_census_cost",
-           "local_census_costs", "match_hypotheses"]
+__all__ = ["HYPOTHESES", "DEFAULT_HYPOTHESES", "FINE_GRID", "check_hypotheses", "hypothesis_priors", "fine_prior",
+           "local_census_cost", "local_census_costs", "match_hypotheses"]
 
 #: The hypotheses :func:`hypothesis_priors` knows.
 HYPOTHESES = ("cell", "bilinear", "left", "right", "up", "down")
@@ -45,6 +45,16 @@ HYPOTHESES = ("cell", "bilinear", "left", "right", "up", "down")
 #: 0.69 with the cell and its four neighbours and 0.72 with "bilinear" too, which alone
 #: recovers part of the table top (0.18 of it, against 0.001).
 DEFAULT_HYPOTHESES = HYPOTHESES
+
+FINE_GRID = (63, 63)
+"""The fine focus lattice of the ``fine`` hypothesis (``estimate_local_surface(fine_grid=FINE_GRID)``,
+the sweep's ``fine_focus`` rows): windows of 16 px every 8 px
+(:func:`vsrlib.observer.cues.focus_grid.overlapping_windows`), measured on the coarse grid's own
+sweep. On the thin-occluders scene (first full-grid view at 17.5 mm, seed 0) 16 px cells
+wholly on the nearest pole (18 px wide at 1.76 m) range it 1.4 to 3.6 % long, a disparity
+3 to 8 px short of its 216 px, at or inside the matcher's 6 px window, where every 10 x 10
+cell there lies on the wall behind (108 px); a 16 px tiling cut another pole (18 px) into
+two mixed halves, hence the overlap."""
 
 _NEIGHBOUR = {"left": (0, -1), "right": (0, 1), "up": (-1, 0), "down": (1, 0)}
 
@@ -155,6 +165,58 @@ def hypothesis_priors(cell_disparity, cell_mask, *, image_shape=(512, 512), hypo
             shifted[max(-di, 0):n + min(-di, 0), max(-dj, 0):m + min(-dj, 0)] = src
             out[name] = shifted[rows[:, None], cols[None, :]]
     return out
+
+
+def fine_prior(depth_m, confidence, windows, *, focal_px: float, baseline_m: float, image_shape=(512, 512),
+               min_confidence: float = 0.2) -> np.ndarray:
+    """The ``fine`` hypothesis: each pixel takes the disparity of the fine window centred nearest it.
+
+    A coarse cell's window straddles a thin surface (a pole, a slat) and its focus peak
+    is the wall's behind; a fine cell lying on the thin surface sees it alone. The fine
+    grid comes from the same sweep (:func:`vsrlib.observer.cues.focus_grid.focus_grid`,
+    ``fine_grid``), so the hypothesis costs one more matching run and no frame.
+
+    Parameters
+    ----------
+    depth_m, confidence : (n, m) float ndarray
+        The fine grid's focus depths (m, NaN where no peak) and peak prominences.
+    windows : list of (row, col, height, width)
+        Its n * m windows, row-major on a regular lattice (``FocusGrid.cell_windows``).
+    focal_px : float, px
+    baseline_m : float, m
+    image_shape : (int, int)
+    min_confidence : float
+        Cells below this prominence offer nothing (NaN).
+
+    Returns
+    -------
+    (H, W) float ndarray, px
+        NaN where the cell has no confident depth.
+    """
+    depth_m = np.asarray(depth_m, float)
+    confidence = np.asarray(confidence, float)
+    if depth_m.ndim != 2 or confidence.shape != depth_m.shape:
+        raise ValueError(f"depth_m and confidence must be (n, m) arrays of one shape, got {depth_m.shape} "
+                         f"and {confidence.shape}")
+    n, m = depth_m.shape
+    if len(windows) != n * m:
+        raise ValueError(f"windows must hold the grid's {n * m} windows, got {len(windows)}")
+    ok = np.isfinite(depth_m) & (depth_m > 0) & (confidence >= min_confidence)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cells = np.where(ok, focal_px * baseline_m / depth_m, np.nan)
+    win = np.asarray(windows, float).reshape(n, m, 4)
+    centre_rows, centre_cols = win[:, 0, 0] + win[:, 0, 2] / 2, win[0, :, 1] + win[0, :, 3] / 2
+    rows = _nearest(centre_rows, np.arange(image_shape[0]) + 0.5)
+    cols = _nearest(centre_cols, np.arange(image_shape[1]) + 0.5)
+    return cells[rows[:, None], cols[None, :]]
+
+
+def _nearest(centres: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Index of the nearest of the increasing ``centres`` to each of ``x``."""
+    i = np.clip(np.searchsorted(centres, x), 1, max(len(centres) - 1, 1))
+    if len(centres) == 1:
+        return np.zeros(len(x), int)
+    return np.where(np.abs(x - centres[i - 1]) <= np.abs(centres[i] - x), i - 1, i)
 
 
 def local_census_cost(left, right, disparity, *, block_size=7, box=9, presmooth_sigma=0.7) -> np.ndarray:

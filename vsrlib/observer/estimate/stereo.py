@@ -28,14 +28,14 @@ import numpy as np
 from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
 from vsrlib.common.transforms import invert_transform, transform_points
-from vsrlib.common.validate import SIDES, check_number, check_point3
+from vsrlib.common.validate import SIDES, check_grid_shape, check_number, check_point3
 from vsrlib.observer.cues.focus_grid import focus_grid
 from vsrlib.observer.cues.matching.result import check_pair
 from vsrlib.observer.cues.matching.seeded import BACKENDS, match_seeded
 from vsrlib.observer.cues.matching.triangulate import disparity_to_points
 from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES, grow_matches
-from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_hypotheses, hypothesis_priors,
-                                                       match_hypotheses)
+from vsrlib.observer.estimate.seed_hypotheses import (DEFAULT_HYPOTHESES, check_hypotheses, fine_prior,
+                                                       hypothesis_priors, match_hypotheses)
 from vsrlib.observer.estimate.seeds import (SeedGrid, frontal_seeds, full_grid_seeds, grid_cell_of, paper_seeds,
                                             prior_disparity)
 from vsrlib.observer.estimate.verged import (Rectification, drop_unseen_matches, fixation_cell_by_focus, matchable,
@@ -166,7 +166,7 @@ def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
 
 
 def _fixation_and_grids(device, calibration, fixation_point_home, left_cam2home, f_px: float, *, mode: str, grid,
-                        right_grid: bool) -> tuple:
+                        right_grid: bool, fine_grid=None) -> tuple:
     """Where the fixation point lies in the left image, and the mode's focus grids (step 3's start).
 
     Shared by the parallel and the verged pair. Returns ``(depth_m, pixel, cell, grid_left,
@@ -187,7 +187,7 @@ def _fixation_and_grids(device, calibration, fixation_point_home, left_cam2home,
                          f"{np.asarray(fixation_point_home).tolist()} projects outside it")
     grid_left = grid_right = None
     if mode in ("paper", "full_grid"):
-        grid_left = focus_grid(device, "left", calibration, grid=grid)
+        grid_left = focus_grid(device, "left", calibration, grid=grid, fine_grid=fine_grid)
         if right_grid:
             grid_right = focus_grid(device, "right", calibration, grid=grid)
     return depth, pixel, cell, grid_left, grid_right
@@ -195,7 +195,7 @@ def _fixation_and_grids(device, calibration, fixation_point_home, left_cam2home,
 
 def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, half_width: int = 6,
                backend: str = "numpy", matcher_options: dict | None = None, hypotheses=("cell",),
-               continuation: int = 0):
+               continuation: int = 0, fine=None):
     """Seeded matching of a parallel pair: seeds -> prior -> disparity -> points.
 
     Parameters
@@ -223,6 +223,11 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         after the seeded matching (an extension, the surface-smoothness criterion:
         :func:`vsrlib.observer.estimate.continuation.grow_matches`); 0, the default, is
         the paper's matching alone.
+    fine : FocusGrid, optional
+        A fine focus grid of the left image (``FocusGrid.fine``): one more hypothesis,
+        each fine cell's depth over its pixels
+        (:func:`vsrlib.observer.estimate.seed_hypotheses.fine_prior`), matched inside the
+        seeds' mask like the others (an extension: narrow focus windows see thin surfaces).
 
     Returns
     -------
@@ -255,7 +260,7 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
     f_px = focal_length_px(zoom_m)
     prior, mask = prior_disparity(seeds, focal_px=f_px, baseline_m=BASELINE_M, image_shape=left.shape)
     options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
-    if hypotheses == ("cell",):
+    if hypotheses == ("cell",) and fine is None:
         result = match_seeded(left, right, prior, half_width=half_width, mask=mask, backend=backend, **options)
     else:
         if not mask.any():
@@ -263,6 +268,10 @@ def match_pair(left, right, seeds: SeedGrid, *, zoom_m: float, left_cam2home, ha
         with np.errstate(divide="ignore", invalid="ignore"):
             cell_disparity = np.where(seeds.mask, f_px * BASELINE_M / seeds.depth_m, np.nan)
         priors = hypothesis_priors(cell_disparity, seeds.mask, image_shape=left.shape, hypotheses=hypotheses)
+        if fine is not None:
+            priors["fine"] = np.where(mask, fine_prior(fine.depth_m, fine.confidence, fine.cell_windows,
+                                                       focal_px=f_px, baseline_m=BASELINE_M,
+                                                       image_shape=left.shape), np.nan)
         result, _ = match_hypotheses(left, right, priors, half_width=half_width, backend=backend, **options)
     if continuation:
         result, _, _ = grow_matches(left, right, result, max_planes=continuation, half_width=half_width,
@@ -418,7 +427,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                            min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "opencv",
                            matcher_options: dict | None = None, hypotheses=None,
                            right_grid: bool | None = None, vergence_reset: bool = True,
-                           continuation: int = 0) -> LocalSurface:
+                           continuation: int = 0, fine_grid=None) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
     The head must be fixated (see :func:`vsrlib.observer.fixate.fixation.fixate`). The vergence is
@@ -473,6 +482,14 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         default, is the paper's matching alone; 8 is what the sweep's continuation
         rows use
         (:data:`vsrlib.observer.estimate.continuation.CONTINUATION_PLANES`).
+    fine_grid : (int, int), optional
+        Also a fine focus grid of the left image on the same sweep (no frame more) and
+        its cells' depths as one more hypothesis per pixel (:func:`match_pair`, an
+        extension: narrow focus windows range surfaces too thin for a coarse cell, the
+        poles of the thin-occluders scene); None, the default, is the paper's grid
+        alone; :data:`vsrlib.observer.estimate.seed_hypotheses.FINE_GRID` (32 x 32) is
+        what the sweep's ``fine_focus`` rows use. Only with a focus grid ('paper',
+        'full_grid') and the parallel pair.
     right_grid : bool, optional
         Also derive the right image's focus grid. Default: True in the "paper" mode (the
         paper derives both grids, Section 6.3), False otherwise: no seed rule here reads
@@ -524,6 +541,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     if not isinstance(vergence_reset, (bool, np.bool_)):
         raise ValueError(f"vergence_reset must be True (the paper's reset) or False (verged stereo), "
                          f"got {vergence_reset!r}")
+    fine_grid = _check_fine_grid(fine_grid, mode=mode, vergence_reset=vergence_reset)
     if not vergence_reset:
         seed_options = {"relative_width": relative_width, "min_confidence": min_confidence,
                         "frontal_depth_m": frontal_depth_m, "uniform_disparity_px": uniform_disparity_px}
@@ -538,7 +556,8 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     left_cam2home = camera2home(state, "left")
     f_px = focal_length_px(state.zoom)
     fixation_depth, fixation_pixel, fixation_cell, grid_left, grid_right = _fixation_and_grids(
-        device, calibration, fixation_point_home, left_cam2home, f_px, mode=mode, grid=grid, right_grid=right_grid)
+        device, calibration, fixation_point_home, left_cam2home, f_px, mode=mode, grid=grid, right_grid=right_grid,
+        fine_grid=fine_grid)
     uniform_depth_m = f_px * BASELINE_M / float(uniform_disparity_px) if mode == "uniform" else None
     seeds = _seeds_for_mode(mode, grid_left, grid=grid, fixation_depth=fixation_depth, fixation_cell=fixation_cell,
                             relative_width=relative_width, min_confidence=min_confidence,
@@ -550,10 +569,22 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     prior, result, P_left, P_home = match_pair(left, right, seeds, zoom_m=state.zoom, left_cam2home=left_cam2home,
                                                half_width=half_width, backend=backend,
                                                matcher_options=matcher_options, hypotheses=hypotheses,
-                                               continuation=continuation)
+                                               continuation=continuation,
+                                               fine=None if grid_left is None else grid_left.fine)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, left_cam2home, state, device.frames_grabbed - frames0,
                         fixation_depth, result, int(half_width), fixation_pixel)
+
+
+def _check_fine_grid(fine_grid, *, mode: str, vergence_reset: bool):
+    """The fine focus grid's shape, or None; only for the parallel pair of a mode with a focus grid."""
+    if fine_grid is None:
+        return None
+    if mode not in ("paper", "full_grid"):
+        raise ValueError(f"fine_grid needs a focus grid: the 'paper' or 'full_grid' mode, got mode {mode!r}")
+    if not vergence_reset:
+        raise ValueError("fine_grid is matched on the parallel pair only (vergence_reset=True)")
+    return check_grid_shape("fine_grid", fine_grid)
 
 
 def _check_mode(mode, backend, *, fixation_point_home, frontal_depth_m, uniform_disparity_px):

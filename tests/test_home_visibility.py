@@ -1,0 +1,202 @@
+"""What the home origin sees: the fine focus lattice and the home-visibility merge filter.
+
+The map is a range image about the home origin, its points come from the left camera 0.14 m
+to the left of it: beside a thin near surface the left camera sees wall the home origin does
+not. ``hidden_from_home`` is checked against an oracle that samples each line of sight in
+3-D; on the thin-occluders scene the filter is checked against ray casting from home.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from vsrlib.common.head import BASELINE_M
+from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px, pixel_directions
+from vsrlib.evaluate.fixation import calibrate_for_fixation
+from vsrlib.observer.cues.focus_grid import focus_grid, overlapping_windows
+from vsrlib.observer.estimate.merge_filter import MergeFilterOptions, hidden_from_home, reliable_stereo_points
+from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID, fine_prior
+from vsrlib.observer.estimate.stereo import estimate_local_surface
+from vsrlib.world.render import VirtualHead
+from vsrlib.world.scene import load_scene
+
+from conftest import REPO
+
+F_PX = focal_length_px(0.0175)
+HOME_LEFT = (BASELINE_M / 2, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return calibrate_for_fixation(seed=0, quick=True)
+
+
+def _seen_free_oracle(disparity, row, col, *, samples=4000, tolerance=1e-3):
+    """Whether the left camera saw the whole line of sight from home to pixel (row, col) free.
+
+    The line is sampled in 3-D and each sample projected into the left image: it is seen
+    free where it lies nearer than the surface the left camera saw at that pixel.
+    """
+    d_p = disparity[row, col]
+    Z = F_PX * BASELINE_M / d_p
+    P = np.array([(col - PRINCIPAL_POINT[0]) * Z / F_PX, 0.0, Z])
+    H = np.asarray(HOME_LEFT)
+    s = np.linspace(1e-3, 1.0, samples, endpoint=False)
+    Q = H + s[:, None] * (P - H)
+    u = np.rint(Q[:, 0] / Q[:, 2] * F_PX + PRINCIPAL_POINT[0]).astype(int)
+    inside = (u > col) & (u < disparity.shape[1])
+    seen_depth = F_PX * BASELINE_M / disparity[row, u[inside]]
+    return bool(np.all(Q[inside, 2] < seen_depth * (1 + tolerance)))
+
+
+def _wall_and_pole(shape=(8, 400), wall=100.0, pole=160.0, pole_cols=(200, 218)):
+    d = np.full(shape, wall)
+    d[:, pole_cols[0]:pole_cols[1]] = pole
+    return d
+
+
+def test_hidden_from_home_agrees_with_the_sampled_lines_of_sight():
+    d = _wall_and_pole()
+    hidden = hidden_from_home(d, HOME_LEFT, edge_px=0, margin_px=0.5)
+    oracle = np.array([not _seen_free_oracle(d, 0, c) for c in range(d.shape[1])])
+    # the strip left of the pole, (160 - 100) / 2 = 30 px wide; 1 px of rounding at its ends
+    disagree = np.flatnonzero(hidden[0] != oracle)
+    assert oracle.sum() >= 25 and hidden[0].sum() >= 25
+    assert disagree.size <= 2 and all(abs(c - 170) <= 1 or abs(c - 199) <= 1 for c in disagree)
+    assert (hidden == hidden[0]).all()            # rows are independent
+    assert not hidden[:, 200:].any()              # the pole and what lies right of it are seen
+
+
+def test_the_edge_allowance_widens_the_strip_by_at_most_its_width():
+    d = _wall_and_pole()
+    strict = hidden_from_home(d, HOME_LEFT, edge_px=0)
+    wide = hidden_from_home(d, HOME_LEFT, edge_px=6)
+    assert (wide >= strict).all()
+    extra = np.flatnonzero(wide[0] & ~strict[0])
+    assert extra.size <= 8 and (extra < 200).all()       # on the hidden side only
+
+
+def test_a_slanted_surface_does_not_hide_itself():
+    # a receding wall whose disparity grows by 0.4 px per column (a corridor's side wall)
+    d = np.tile(60.0 + 0.4 * np.arange(400.0), (4, 1))
+    assert not hidden_from_home(d, HOME_LEFT).any()
+    assert not any(not _seen_free_oracle(d, 0, c) for c in range(0, 400, 7))
+
+
+def test_focus_evidence_hides_only_with_its_margin():
+    d = np.full((2, 300), 100.0)
+    focus = np.full(d.shape, np.nan)
+    focus[:, 150:170] = 150.0                     # a pole stereo missed, ranged by focus
+    hidden = hidden_from_home(d, HOME_LEFT, focus_disparity=focus, edge_px=0)
+    assert hidden[0, 140].item() and not hidden[0, 100].item()
+    near = np.where(np.isfinite(focus), 105.0, np.nan)  # 5 % nearer: within the 10 % margin
+    assert not hidden_from_home(d, HOME_LEFT, focus_disparity=near, edge_px=0).any()
+
+
+def test_hidden_from_home_rejects_bad_input():
+    with pytest.raises(ValueError, match="baseline"):
+        hidden_from_home(np.ones((2, 2)), (0.14, 0.0, 0.1))
+    with pytest.raises(ValueError, match="focus_disparity must have"):
+        hidden_from_home(np.ones((2, 2)), HOME_LEFT, focus_disparity=np.ones((3, 2)))
+    with pytest.raises(ValueError, match="home_visibility must be True or False"):
+        MergeFilterOptions(home_visibility="yes")
+
+
+def test_overlapping_windows_hold_every_band_one_window_wide():
+    windows = overlapping_windows((63, 63))
+    assert len(windows) == 63 * 63
+    assert {w[2] for w in windows} == {16} and {w[3] for w in windows} == {16}
+    starts = sorted({w[1] for w in windows})
+    assert starts[0] == 0 and starts[-1] + 16 == 512 and set(np.diff(starts)) == {8}
+    with pytest.raises(ValueError, match="overlapping grid"):
+        overlapping_windows((200, 10))
+
+
+def test_fine_prior_takes_the_window_centred_nearest():
+    windows = overlapping_windows((3, 3), size=64)       # 32 px windows every 16 px
+    depth = np.arange(1.0, 10.0).reshape(3, 3)
+    prior = fine_prior(depth, np.ones((3, 3)), windows, focal_px=100.0, baseline_m=1.0, image_shape=(64, 64))
+    assert prior[0, 0] == pytest.approx(100.0 / 1.0)     # centre (16, 16)
+    assert prior[32, 32] == pytest.approx(100.0 / 5.0)   # centre (32, 32)
+    assert prior[63, 63] == pytest.approx(100.0 / 9.0)
+    low = fine_prior(depth, np.full((3, 3), 0.1), windows, focal_px=100.0, baseline_m=1.0, image_shape=(64, 64))
+    assert np.isnan(low).all()
+    with pytest.raises(ValueError, match="windows must hold"):
+        fine_prior(depth, np.ones((3, 3)), windows[:4], focal_px=100.0, baseline_m=1.0)
+
+
+def _thin_view(calibration, *, fine_grid):
+    world = VirtualHead(load_scene(REPO / "scenes" / "thin_occluders.toml"), seed=0)
+    world.device.move(pan=math.radians(-2.3), zoom=0.0175, vergence=0.0)
+    surface = estimate_local_surface(world.device, calibration, mode="full_grid", continuation=8,
+                                     fine_grid=fine_grid)
+    return world, surface
+
+
+def _left_truth(world, surface):
+    """True depth (m) and object of every left-image pixel of the pair."""
+    H, W = surface.disparity.shape
+    rows, cols = np.mgrid[0:H, 0:W]
+    D = pixel_directions(surface.state.zoom, rows.ravel(), cols.ravel()).reshape(-1, 3)
+    R, o = surface.left_cam2home[:3, :3], surface.left_cam2home[:3, 3]
+    hits = world.truth.scene.raycast(o, D @ R.T)
+    depth = (hits.t * D[:, 2] / np.linalg.norm(D, axis=1)).reshape(H, W)
+    return depth, hits.object_id.reshape(H, W)
+
+
+def _hidden_from_home_truth(world, surface, keep):
+    """Of the kept points, those behind a nearer surface seen from home (ray cast from the origin)."""
+    P = surface.P_home[keep]
+    r = np.linalg.norm(P, axis=1)
+    t = world.truth.scene.raycast(np.zeros(3), P / r[:, None]).t
+    return t < 0.95 * r
+
+
+def test_the_fine_lattice_ranges_a_pole_the_coarse_grid_misses(calibration):
+    world, surface = _thin_view(calibration, fine_grid=FINE_GRID)
+    depth, ids = _left_truth(world, surface)
+    names = world.truth.scene.object_names
+    fine, coarse = surface.grid_left.fine, surface.grid_left
+    assert fine.frames == 0 and coarse.frames == coarse.sweep_steps.size   # no frame of its own
+    f_px = focal_length_px(surface.state.zoom)
+    true_disparity = f_px * BASELINE_M / depth
+    cols = np.arange(depth.shape[1])[None, :]
+    # the pole pixels the right camera sees too
+    poles = np.isin(ids, [names.index(n) for n in names if n.startswith("pole")]) & (cols - true_disparity >= 0)
+    fine_px = fine_prior(fine.depth_m, fine.confidence, fine.cell_windows, focal_px=f_px, baseline_m=BASELINE_M)
+    coarse_px = fine_prior(coarse.depth_m, coarse.confidence, coarse.cell_windows, focal_px=f_px,
+                           baseline_m=BASELINE_M)
+    # a prior within the matcher's 6 px window: measured 0.44 of them (fine), 0.06 (coarse)
+    in_window_fine = np.mean(np.abs(fine_px[poles] - true_disparity[poles]) <= 6)
+    in_window_coarse = np.mean(np.abs(coarse_px[poles] - true_disparity[poles]) <= 6)
+    assert poles.sum() > 5000
+    assert in_window_fine > 0.3 and in_window_coarse < 0.15
+
+
+def test_home_visibility_drops_what_the_poles_hide_from_home(calibration):
+    world, surface = _thin_view(calibration, fine_grid=FINE_GRID)
+    keep_all, _ = reliable_stereo_points(surface)
+    keep_home, _ = reliable_stereo_points(surface, options=MergeFilterOptions(home_visibility=True))
+    assert (keep_home <= keep_all).all()
+    hidden_all = _hidden_from_home_truth(world, surface, keep_all).sum()
+    hidden_home = _hidden_from_home_truth(world, surface, keep_home).sum()
+    lost = keep_all & ~keep_home
+    lost_visible = (~_hidden_from_home_truth(world, surface, lost)).sum()
+    # measured (seed 0): 8 443 hidden points kept before, 532 after (0.06). The test is
+    # conservative (a line of sight that passes behind a pole, as the left camera sees it,
+    # counts as hidden: how deep the pole is, no camera saw), so of the points dropped 0.38
+    # were in fact visible from home
+    assert hidden_all > 3000
+    assert hidden_home < 0.2 * hidden_all
+    assert lost_visible < 0.5 * lost.sum()
+
+
+def test_fine_grid_needs_a_focus_grid_and_the_parallel_pair(lab_world, calibration):
+    with pytest.raises(ValueError, match="fine_grid needs a focus grid"):
+        estimate_local_surface(lab_world.device, calibration, mode="frontal", fine_grid=FINE_GRID)
+    with pytest.raises(ValueError, match="parallel pair"):
+        estimate_local_surface(lab_world.device, calibration, mode="full_grid", fine_grid=FINE_GRID,
+                               vergence_reset=False)
+    with pytest.raises(ValueError, match="fine_grid must be"):
+        focus_grid(lab_world.device, "left", calibration, fine_grid=(0, 3))
