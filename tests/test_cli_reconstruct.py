@@ -12,7 +12,7 @@ from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--retry-after-failure",
-           "--step-deg", "--quick", "--no-progress")
+           "--step-deg", "--quick", "--no-progress", "--home-visibility")
 
 
 def test_help_documents_every_option(capsys):
@@ -120,3 +120,30 @@ def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
     assert seen[0].failed_radius is None
     assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius and seen[1].failed_causes == "any"
     assert seen[2].failed_radius == seen[1].failed_radius and seen[2].failed_causes == "registration"
+
+
+def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, monkeypatch, capsys):
+    """--home-visibility gives the loop the fine focus lattice and the home-visibility merge filter
+    (the sweep's visibility = home); without it neither; with --verged it is an error (exit 2)."""
+    from vsrlib.observer import loop
+    from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_reconstruct(device, calibration, **options):
+        seen.append(options)
+        raise Stop
+
+    monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
+    calibration = cli.DEFAULT_CALIBRATION
+    for flag in ([], ["--home-visibility"]):
+        with pytest.raises(Stop):
+            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(calibration), "--no-progress", *flag])
+    assert "fine_grid" not in seen[0]["stereo_options"] and not seen[0]["merge_filter"].home_visibility
+    assert seen[1]["stereo_options"]["fine_grid"] == FINE_GRID and seen[1]["merge_filter"].home_visibility
+    assert cli.main(["--out", str(tmp_path / "run"), "--home-visibility", "--verged"]) == 2
+    assert "--home-visibility needs the parallel pair" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

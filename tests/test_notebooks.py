@@ -108,6 +108,25 @@ after_failure = ["leave", "retry_registration"]
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 1
+continuation = "planes"
+visibility = "home"
+
+[[grid]]
+stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+after_failure = "retry_registration"
+visibility = "home"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -136,8 +155,9 @@ def quick_sweep(tmp_path_factory):
     """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
-    with both rules after a failure: 08's fixation budget) and of the lab without its barrel, and one-fixation
-    ablations of the lab (on paper mode's scan and on the full mode's own)."""
+    with both rules after a failure: 08's fixation budget; the one- and two-fixation runs again with
+    visibility = home) and of the lab without its barrel, and one-fixation ablations of the lab (on paper
+    mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -532,6 +552,7 @@ def test_08_robustness(quick_results, quick_sweep):
     claims = pd.read_csv(quick_results / "08_robustness" / "claims_k_of_n.csv")
     assert not claims["note"].str.startswith("undecidable").any()
     _check_budget(m, raw, quick_results / "08_robustness")
+    _check_visibility(m, raw, quick_results / "08_robustness")
 
 
 def _check_budget(m, raw, out):
@@ -569,6 +590,30 @@ def _check_budget(m, raw, out):
     # without its barrel the lab's first fixation is the rear wall: no occlusion to find
     no_barrel = raw[raw["scene"].str.endswith("no_barrel.toml", na=False)]
     assert set(no_barrel["first_fixation_object"]) == {"rear_wall"}
+
+
+def _check_visibility(m, raw, out):
+    """08's home-visibility section on the quick sweep: the lab's one- and two-fixation runs with and without."""
+    import pandas as pd
+
+    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
+    home = grown[grown["visibility"] == "home"]
+    for loop, fixations, after_failure in (("six", 1, "leave"), ("budget", 2, "retry_registration")):
+        lab = m["visibility"][loop]["by_scene"]["lab"]
+        mine = home[(home["fixations"] == fixations) & (home["after_failure"] == after_failure)].iloc[0]
+        plain = grown[(grown["fixations"] == fixations) & (grown["after_failure"] == after_failure)
+                      & (grown["visibility"] != "home")].iloc[0]
+        assert lab["home"]["seeds"] == lab["none"]["seeds"] == 1
+        assert lab["home"]["coverage"] == pytest.approx(mine["coverage"], rel=1e-9)
+        assert lab["none"]["coverage"] == pytest.approx(plain["coverage"], rel=1e-9)
+        assert lab["home"]["frames_change"] == mine["frames"] - plain["frames"]
+        # against truth: the lab has no thin occluder; the home map is as accurate and covers about as much
+        # (measured after one fixation: 0.210 against 0.201, the fine lattice matching more of the box)
+        assert lab["home"]["coverage"] >= 0.95 * lab["none"]["coverage"]
+        assert lab["home"]["field_gross_error_fraction_worst"] <= 1e-3
+        assert (out / f"visibility_{loop}.png").is_file()
+    table = pd.read_csv(out / "visibility_summary.csv")
+    assert set(table["visibility"]) == {"none", "home"} and set(table["fixations"]) == {1, 2}
 
 
 @pytest.mark.notebooks

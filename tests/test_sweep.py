@@ -79,6 +79,8 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "reconstruct"\nestimation = 1\n', r"estimation must be one of \['two_step', 'joint'\]"),
     ('[[grid]]\nstage = "reconstruct"\nfusion = "mean"\n', r"fusion must be one of \['confidence', 'inverse_variance'\]"),
     ('[[grid]]\nstage = "reconstruct"\ncontinuation = "spline"\n', r"continuation must be one of \['none', 'planes'\]"),
+    ('[[grid]]\nstage = "reconstruct"\nvisibility = "left"\n', r"visibility must be one of \['none', 'home'\]"),
+    ('[[grid]]\nstage = "ablation"\nvisibility = "home"\n', r"stage 'ablation' takes .* not \['visibility'\]"),
     ('[[grid]\nstage = "focus"\n', r"not valid TOML"),
     ('', r"needs at least one \[\[grid\]\] block"),
 ])

@@ -256,7 +256,10 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
     same row, its point at disparity d onto column u_P + (d - d_P) / 2 (d > d_P). A
     matched pixel (row, u) to the right blocks it when its disparity exceeds
     ``d_P + 2 (u - u_P) + margin_px``: that surface lies in front of the line of sight.
-    One pass per row: the running maximum, from the right, of ``d_u - 2 u``.
+    One pass per row: the running maximum, from the right, of ``d_u - 2 u``. The test is
+    conservative: a line of sight that passes *behind* a near surface, as the left camera
+    sees it, counts as blocked (how deep the surface reaches, no camera saw); on the
+    thin-occluders scene about a third of the points it drops were visible from home.
 
     Parameters
     ----------

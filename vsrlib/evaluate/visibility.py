@@ -1,0 +1,144 @@
+"""The map as the home origin sees it, against the map as merged: what ``visibility = "home"`` changes.
+
+The composite map holds one range per direction about the home origin (Section 5 step 3.3),
+but its points come from the left camera, 0.14 m to the left of home: beside a thin near
+surface (a pole, a slat) the left camera sees wall that the home origin does not, and those
+points put the wall's range on the pole's directions, gross errors that no cue's noise
+explains. The sweep's ``visibility = "home"`` rows merge only the points whose line of sight
+from home the left camera saw free
+(:func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`), with a fine focus lattice as
+one more stereo hypothesis so that thin surfaces are matched and seen to hide. Here each such
+row is paired, by scene and seed, with the row of the same task but ``visibility = "none"``,
+and both are scored by ground truth (the rows' coverage and errors), never by the observer's
+own flags.
+
+References
+----------
+.. [1] A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic integration of focus,
+   camera vergence, and stereo", ICCV 1988, Section 5 (step 3.3) and Figure 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from vsrlib.evaluate.sweep_summary import _median, select_rows, tidy_table
+
+__all__ = ["VISIBILITY_FIGURES", "visibility_rows", "visibility_summary", "visibility_metrics"]
+
+VISIBILITY_FIGURES = ("coverage", "field_mean_abs_rel_error", "field_gross_error_fraction", "mapped_fraction",
+                      "frames", "fixations_run")
+"""The figures of each run compared (coverage: share of the field within 1 % of the true range;
+the errors over the mapped share of the field, ``mapped_fraction``)."""
+
+
+def visibility_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", continuation: str = "planes",
+                    after_failure: str = "leave", noise_sigma: float = 1.0,
+                    quick: bool | None = False) -> pd.DataFrame:
+    """Per scene and seed, the run with ``visibility = "home"`` beside the same run without.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A sweep's table (tidied or not).
+    fixations : int
+        The runs' fixation budget.
+    mode, continuation, after_failure : str
+        The loop of the rows compared (the sweep's parameters).
+    noise_sigma : float
+        Grey levels.
+    quick : bool or None
+        The quick tasks' rows instead of the full ones (None: both).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``scene``, ``seed``, and for each of :data:`VISIBILITY_FIGURES` its ``<figure>_none``
+        and ``<figure>_home``: one row per scene and seed that has both; empty (with these
+        columns) when the table has no ``home`` row of this loop.
+    """
+    if isinstance(fixations, bool) or not isinstance(fixations, (int, np.integer)) or fixations < 1:
+        raise ValueError(f"fixations must be a fixation count >= 1, got {fixations!r}")
+    tidy = tidy_table(table)
+    parts = {}
+    for value in ("none", "home"):
+        rows = select_rows(tidy, stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
+                           continuation=continuation, after_failure=after_failure, visibility=value)
+        rows = rows[rows["fixations"] == fixations]
+        frame = pd.DataFrame({"scene": rows["scene_name"], "seed": rows["seed"].astype(int)})
+        for figure in VISIBILITY_FIGURES:
+            frame[f"{figure}_{value}"] = pd.to_numeric(rows[figure], errors="coerce") if figure in rows else np.nan
+        parts[value] = frame
+    columns = ["scene", "seed"] + [f"{f}_{v}" for f in VISIBILITY_FIGURES for v in ("none", "home")]
+    paired = parts["home"].merge(parts["none"], on=["scene", "seed"], how="inner", sort=False)
+    return paired.reindex(columns=columns).reset_index(drop=True)
+
+
+def visibility_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per scene, :func:`visibility_rows` over its seeds.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per scene and ``visibility`` (none, home): ``seeds``, the median and worst
+        (lowest coverage, highest error) of coverage and of both errors, the median
+        ``mapped_fraction`` and ``frames``; on the home rows, ``gross_no_worse`` and
+        ``coverage_no_worse`` (seeds on which home's figure was at least as good as the same
+        seed's without) and ``frames_change`` (median over seeds of the frames' difference).
+    """
+    records = []
+    for scene in dict.fromkeys(rows["scene"]):
+        group = rows[rows["scene"] == scene]
+        for value in ("none", "home"):
+            cov = group[f"coverage_{value}"].to_numpy(float)
+            mae = group[f"field_mean_abs_rel_error_{value}"].to_numpy(float)
+            gross = group[f"field_gross_error_fraction_{value}"].to_numpy(float)
+            record = {"scene": scene, "visibility": value, "seeds": int(len(group)),
+                      "coverage": _median(cov), "coverage_worst": float(np.nanmin(cov)),
+                      "field_mean_abs_rel_error": _median(mae), "field_mean_abs_rel_error_worst": float(np.nanmax(mae)),
+                      "field_gross_error_fraction": _median(gross),
+                      "field_gross_error_fraction_worst": float(np.nanmax(gross)),
+                      "mapped_fraction": _median(group[f"mapped_fraction_{value}"].to_numpy(float)),
+                      "frames": _median(group[f"frames_{value}"].to_numpy(float))}
+            if value == "home":
+                record["gross_no_worse"] = int(np.sum(gross <= group["field_gross_error_fraction_none"].to_numpy(float)))
+                record["coverage_no_worse"] = int(np.sum(cov >= group["coverage_none"].to_numpy(float)))
+                record["frames_change"] = _median(group["frames_home"].to_numpy(float)
+                                                  - group["frames_none"].to_numpy(float))
+            records.append(record)
+    columns = ["scene", "visibility", "seeds", "coverage", "coverage_worst", "field_mean_abs_rel_error",
+               "field_mean_abs_rel_error_worst", "field_gross_error_fraction", "field_gross_error_fraction_worst",
+               "mapped_fraction", "frames", "gross_no_worse", "coverage_no_worse", "frames_change"]
+    return pd.DataFrame(records, columns=columns).astype({"gross_no_worse": "Int64", "coverage_no_worse": "Int64"})
+
+
+def _plain(value):
+    if value is None or value is pd.NA:
+        return None
+    if isinstance(value, (np.integer, int)) and not isinstance(value, bool):
+        return int(value)
+    value = float(value)
+    return None if np.isnan(value) else value
+
+
+def visibility_metrics(summary: pd.DataFrame) -> dict:
+    """The summary as ``metrics.json`` figures.
+
+    Returns
+    -------
+    dict
+        ``by_scene``: ``{scene: {visibility: {column: value}}}`` (NaN as None); and over the
+        scenes, for each visibility, the highest median gross-error share
+        (``<visibility>_max_scene_median_gross``) and the lowest median coverage
+        (``<visibility>_min_scene_median_coverage``); None without rows.
+    """
+    out = {"by_scene": {}}
+    for _, row in summary.iterrows():
+        figures = {k: _plain(v) for k, v in row.items() if k not in ("scene", "visibility")}
+        out["by_scene"].setdefault(row["scene"], {})[row["visibility"]] = figures
+    for value in ("none", "home"):
+        part = summary[summary["visibility"] == value]
+        out[f"{value}_max_scene_median_gross"] = _plain(part["field_gross_error_fraction"].max()) if len(part) else None
+        out[f"{value}_min_scene_median_coverage"] = _plain(part["coverage"].min()) if len(part) else None
+    return out
