@@ -96,6 +96,7 @@ seed = 0
 mode = "full_grid"
 fixations = 1
 continuation = "planes"
+visibility = ["none", "home"]
 
 [[grid]]
 stage = "reconstruct"
@@ -105,25 +106,7 @@ mode = "full_grid"
 fixations = 2
 continuation = "planes"
 after_failure = ["leave", "retry_registration"]
-
-[[grid]]
-stage = "reconstruct"
-scene = "{root}/scenes/lab.toml"
-seed = 0
-mode = "full_grid"
-fixations = 1
-continuation = "planes"
-visibility = "home"
-
-[[grid]]
-stage = "reconstruct"
-scene = "{root}/scenes/lab.toml"
-seed = 0
-mode = "full_grid"
-fixations = 2
-continuation = "planes"
-after_failure = "retry_registration"
-visibility = "home"
+visibility = ["none", "home"]
 
 [[grid]]
 stage = "reconstruct"
@@ -155,8 +138,8 @@ def quick_sweep(tmp_path_factory):
     """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
-    with both rules after a failure: 08's fixation budget; the one- and two-fixation runs again with
-    visibility = home) and of the lab without its barrel, and one-fixation ablations of the lab (on paper
+    with both rules after a failure: 08's fixation budget; each also with visibility = home) and of the lab
+    without its barrel, and one-fixation ablations of the lab (on paper
     mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
@@ -508,11 +491,12 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 14 reconstructions (one verged, one with
-    # image-structure targets, one joint, three full-grid with surface continuation, which the summaries of the
-    # paper's loop leave out: lab paper and full grid still have 2 seeds each), two ablations (both scans)
-    assert m["rows_read"] == len(raw) == 22 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 14, "ablation": 2}
+    # every row of the table was read, none failed: 6 focus tasks, 17 reconstructions (one verged, one with
+    # image-structure targets, one joint, six full-grid with surface continuation, three of them with
+    # visibility = home, which the summaries of the paper's loop leave out: lab paper and full grid still have
+    # 2 seeds each), two ablations (both scans)
+    assert m["rows_read"] == len(raw) == 25 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 17, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -562,7 +546,8 @@ def _check_budget(m, raw, out):
     assert m["budget_fixations"] == 2 and m["reference_fixations"] == 1
     assert m["budget_after_failure"] == "retry_registration"
     assert m["budget_by_loop"]["retry"] == {}       # the quick sweep has no row retrying after every failure
-    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
+    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")
+                & (raw["visibility"] != "home")]
     by_cause = grown["after_failure"] == "retry_registration"
     one = grown[(grown["fixations"] == 1) & ~by_cause].iloc[0]
     two = grown[(grown["fixations"] == 2) & by_cause].iloc[0]
