@@ -68,6 +68,7 @@ def plot_visibility(rows: pd.DataFrame, *, gross_bound: float = 0.001, title: st
         ax.set_ylabel(label)
         if axis_scale == "symlog":
             ax.set_yscale("symlog", linthresh=0.01)
+            ax.set_ylim(bottom=0)
             ax.axhline(100.0 * gross_bound, color="C3", ls="--", lw=1, label=f"{100 * gross_bound:g} % bound")
         else:
             ax.set_ylim(0, 100)
