@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from vsrlib.evaluate.sweep_summary import _median, select_rows, tidy_table
+from vsrlib.evaluate.sweep_summary import _median, _plain_number, select_rows, tidy_table
 
 __all__ = ["VISIBILITY_FIGURES", "visibility_rows", "visibility_summary", "visibility_metrics"]
 
@@ -102,7 +102,8 @@ def visibility_summary(rows: pd.DataFrame) -> pd.DataFrame:
                       "mapped_fraction": _median(group[f"mapped_fraction_{value}"].to_numpy(float)),
                       "frames": _median(group[f"frames_{value}"].to_numpy(float))}
             if value == "home":
-                record["gross_no_worse"] = int(np.sum(gross <= group["field_gross_error_fraction_none"].to_numpy(float)))
+                gross_none = group["field_gross_error_fraction_none"].to_numpy(float)
+                record["gross_no_worse"] = int(np.sum(gross <= gross_none))
                 record["coverage_no_worse"] = int(np.sum(cov >= group["coverage_none"].to_numpy(float)))
                 record["frames_change"] = _median(group["frames_home"].to_numpy(float)
                                                   - group["frames_none"].to_numpy(float))
@@ -111,15 +112,6 @@ def visibility_summary(rows: pd.DataFrame) -> pd.DataFrame:
                "field_mean_abs_rel_error_worst", "field_gross_error_fraction", "field_gross_error_fraction_worst",
                "mapped_fraction", "frames", "gross_no_worse", "coverage_no_worse", "frames_change"]
     return pd.DataFrame(records, columns=columns).astype({"gross_no_worse": "Int64", "coverage_no_worse": "Int64"})
-
-
-def _plain(value):
-    if value is None or value is pd.NA:
-        return None
-    if isinstance(value, (np.integer, int)) and not isinstance(value, bool):
-        return int(value)
-    value = float(value)
-    return None if np.isnan(value) else value
 
 
 def visibility_metrics(summary: pd.DataFrame) -> dict:
@@ -135,10 +127,12 @@ def visibility_metrics(summary: pd.DataFrame) -> dict:
     """
     out = {"by_scene": {}}
     for _, row in summary.iterrows():
-        figures = {k: _plain(v) for k, v in row.items() if k not in ("scene", "visibility")}
+        figures = {k: _plain_number(v) for k, v in row.items() if k not in ("scene", "visibility")}
         out["by_scene"].setdefault(row["scene"], {})[row["visibility"]] = figures
     for value in ("none", "home"):
         part = summary[summary["visibility"] == value]
-        out[f"{value}_max_scene_median_gross"] = _plain(part["field_gross_error_fraction"].max()) if len(part) else None
-        out[f"{value}_min_scene_median_coverage"] = _plain(part["coverage"].min()) if len(part) else None
+        empty = not len(part)
+        out[f"{value}_max_scene_median_gross"] = (None if empty else
+                                                  _plain_number(part["field_gross_error_fraction"].max()))
+        out[f"{value}_min_scene_median_coverage"] = None if empty else _plain_number(part["coverage"].min())
     return out

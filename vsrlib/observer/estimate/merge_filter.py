@@ -33,7 +33,7 @@ from scipy import ndimage
 
 from vsrlib.common.head import BASELINE_M, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
-from vsrlib.common.transforms import transform_points
+from vsrlib.common.transforms import invert_transform, transform_points
 from vsrlib.common.validate import check_number
 from vsrlib.observer.estimate.seed_hypotheses import fine_prior, local_census_costs
 from vsrlib.observer.estimate.stereo import LocalSurface
@@ -335,7 +335,7 @@ def _visible_from_home(local_surface: LocalSurface, keep: np.ndarray, *, edge_px
     if local_surface.rectification is not None:
         raise ValueError("home_visibility needs the parallel pair (vergence_reset=True): on a rectified verged pair "
                          "the home origin does not lie on the baseline")
-    origin = transform_points(np.linalg.inv(local_surface.left_cam2home), np.zeros(3))
+    origin = transform_points(invert_transform(local_surface.left_cam2home), np.zeros(3))
     disparity = np.where(local_surface.valid, np.asarray(local_surface.disparity, float), np.nan)
     fine = None if local_surface.grid_left is None else local_surface.grid_left.fine
     focus = None
