@@ -42,6 +42,7 @@ TOKEN = "vsr-browser-test"
 # the inputs the notebooks read from earlier notebooks, copied with the repository
 INPUTS = ("results/02_focus_search/focus_calibration.json", "results/03_fixation/fixation_record.json")
 RUN_ALL_TIMEOUT_S = 600
+SERVER_LOG: dict = {}   # the running JupyterLab's log file, for the failure messages
 
 pytestmark = pytest.mark.browser
 
@@ -106,6 +107,7 @@ def lab(clone, tmp_path_factory):
                JUPYTER_RUNTIME_DIR=str(home / "runtime"), JUPYTERLAB_SETTINGS_DIR=str(home / "settings"),
                JUPYTERLAB_WORKSPACES_DIR=str(home / "workspaces"))
     port = _free_port()
+    SERVER_LOG["path"] = home / "server.log"
     log = open(home / "server.log", "w")
     server = subprocess.Popen(make_lab_command(clone, port), cwd=clone, env=env, stdout=log, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
@@ -161,7 +163,27 @@ def _wait(condition, timeout_s: float, what: str, driver, shot: str):
             return value
         time.sleep(0.5)
     driver.save_screenshot(str(ARTIFACTS / f"{shot}-timeout.png"))
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what} (screenshot {shot}-timeout.png)")
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what} (screenshot {shot}-timeout.png)\n"
+                + page_state(driver))
+
+
+def page_state(driver) -> str:
+    """What the page and the server showed when a wait ran out: the kernel's status, the cells'
+    prompts (and the first line of any cell still running), open dialogs, the server log's end."""
+    from selenium.webdriver.common.by import By
+
+    lines = [f"kernel status: {_kernel_status(driver)!r}", f"prompts: {_prompts(driver)}"]
+    for cell in panel(driver).find_elements(By.CSS_SELECTOR, ".jp-CodeCell"):
+        prompt = cell.find_elements(By.CSS_SELECTOR, ".jp-InputArea-prompt")
+        if prompt and "*" in prompt[0].get_attribute("textContent"):
+            source = cell.find_elements(By.CSS_SELECTOR, ".jp-InputArea-editor")
+            first = source[0].get_attribute("textContent").strip().splitlines() if source else []
+            lines.append(f"still running: {first[0][:120] if first else '?'}")
+    lines += [f"dialog: {d.text[:300]!r}" for d in driver.find_elements(By.CSS_SELECTOR, ".jp-Dialog")]
+    log = SERVER_LOG.get("path")
+    if log is not None and log.is_file():
+        lines.append("the end of JupyterLab's log:\n" + "\n".join(log.read_text(errors="replace").splitlines()[-40:]))
+    return "\n".join(lines)
 
 
 def panel(driver):
@@ -200,6 +222,15 @@ def choose(driver, menu: str, item: str, shot: str) -> None:
     _wait(entry, 20, f"{menu} > {item}", driver, shot)[0].click()
 
 
+def _fail_if_kernel_died(driver, name: str) -> None:
+    """A dead kernel is a failure to report at once (JupyterLab says so in a dialog), not a wait."""
+    from selenium.webdriver.common.by import By
+
+    if any("appears to have died" in d.text for d in driver.find_elements(By.CSS_SELECTOR, ".jp-Dialog")):
+        driver.save_screenshot(str(ARTIFACTS / f"{name}-kernel-died.png"))
+        pytest.fail(f"the kernel of {name} died (screenshot {name}-kernel-died.png)\n" + page_state(driver))
+
+
 def _select_kernel_in_dialog(driver) -> bool:
     """Under load JupyterLab may ask which kernel to start ("Select Kernel", the notebook's own
     preselected); a person clicks Select, and so does the test. True when it clicked."""
@@ -207,7 +238,7 @@ def _select_kernel_in_dialog(driver) -> bool:
 
     clicked = False
     for dialog in driver.find_elements(By.CSS_SELECTOR, ".jp-Dialog"):
-        if "Kernel" in dialog.text:
+        if "Select Kernel" in dialog.text:
             buttons = dialog.find_elements(By.CSS_SELECTOR, ".jp-Dialog-button.jp-mod-accept")
             if buttons:
                 buttons[0].click()
@@ -238,6 +269,7 @@ def open_and_run_all(driver, base: str, name: str) -> None:
     def finished():
         # the kernel dialog can also come after Run All was chosen (seen under load): then no cell
         # ran, and a person selects the kernel and runs all again
+        _fail_if_kernel_died(driver, name)
         if _select_kernel_in_dialog(driver):
             asked["kernel"] = True
             return False

@@ -221,6 +221,20 @@ def test_run_in_dependency_order_writes_results_and_report(tmp_path, capsys):
     assert json.loads((results / "producer" / "metrics.json").read_text())["value"] == 5
     assert "`VALUE = 5`" in (results / "README.md").read_text()
     assert "`doubled` = 42" in (results / "README.md").read_text()   # consumer's results kept
+    assert json.loads((results / "producer" / "parameters.json").read_text()) == {"VALUE": 5}
+
+
+def test_the_report_reads_what_is_committed_not_the_executed_notebook(tmp_path):
+    """On a fresh checkout the executed notebooks are missing (not committed): the report is the same."""
+    config = tiny_config(tmp_path, with_missing=False)
+    results = tmp_path / "results"
+    rp.reproduce(config, results=results)
+    report = (results / "README.md").read_text()
+    assert "Executed notebook: `producer/producer.ipynb`" in report and "`VALUE = 21`" in report
+    assert "OUT_DIR" not in report
+    for executed in results.glob("*/*.ipynb"):
+        executed.unlink()
+    assert rep.write_report(rp.load_config(config), results).read_text() == report
 
 
 def test_executed_notebook_carries_no_run_metadata(tmp_path):

@@ -27,6 +27,7 @@ import numpy as np
 
 from vsrlib.common.head import BASELINE_M, ZOOM_MIN_M
 from vsrlib.common.optics import focal_length_px
+from vsrlib.figures.offscreen import render_png
 from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
 from vsrlib.observer.map.occlusion import OcclusionPrediction
 from vsrlib.observer.map.surface_map import SurfaceMap
@@ -378,27 +379,24 @@ def plot_map_3d(surface_map: SurfaceMap, *, max_points: int = 40000, fixation_po
 def render_map_pyvista(surface_map: SurfaceMap, path, *, window_size=(1000, 700)) -> Path | None:
     """Render the map's mesh off screen with pyvista into ``path`` (PNG).
 
-    Returns the path, or None when pyvista (or an off-screen OpenGL context) is not
-    available; use :func:`plot_map_3d` then.
+    Drawn by :func:`vsrlib.figures.offscreen.render_png` in a child process (a broken
+    OpenGL stack cannot take the caller down). Returns the path, or None when pyvista
+    (or an off-screen OpenGL context) is not available; use :func:`plot_map_3d` then.
     """
     surface_map = _check_map(surface_map)
-    try:
-        import pyvista as pv
-
-        pv.OFF_SCREEN = True
-        mesh = surface_map.to_pyvista()
-        plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
-        plotter.add_mesh(mesh, scalars="range", cmap="viridis_r", show_scalar_bar=True,
-                         scalar_bar_args={"title": "range (m)"})
-        # look from behind and above the platform, up = -y
-        plotter.camera_position = [(0.0, -1.8, -2.5), (0.0, 0.1, 3.0), (0.0, -1.0, 0.0)]
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        plotter.screenshot(str(path))
-        plotter.close()
-        return path
-    except Exception:      # no pyvista, no VTK, no off-screen context: the caller falls back
+    vertices, triangles = surface_map.to_mesh()
+    if not len(vertices):
         return None
+    # look from behind and above the platform, up = -y
+    camera = [(0.0, -1.8, -2.5), (0.0, 0.1, 3.0), (0.0, -1.0, 0.0)]
+    png, _ = render_png(vertices, surface_map.points().range, scalar_title="range (m)", faces=triangles,
+                        camera_position=camera, cmap="viridis_r", window_size=window_size)
+    if png is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(png)
+    return path
 
 
 def plot_map_3d_view(surface_map: SurfaceMap, *, fixation_points=None, tmp_png=None):

@@ -14,10 +14,12 @@ References
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
+from vsrlib.figures.offscreen import RENDER_TIMEOUT_S, render_png
 from vsrlib.observer.estimate.seeds import depth_classes
 
 __all__ = [
@@ -166,69 +168,31 @@ def plot_patch_3d(local_surface, *, step: int = 3, title: str = "Figure 8 as a 3
     return fig
 
 
-_PYVISTA_SCRIPT = """
-import sys
-import numpy as np
-import pyvista
-try:
-    from vtkmodules.vtkCommonCore import vtkLogger
-    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
-except Exception:
-    pass
-pyvista.OFF_SCREEN = True
-data = np.load(sys.argv[1])
-cloud = pyvista.PolyData(data["points"])
-cloud["disparity (px)"] = data["disparity"]
-plotter = pyvista.Plotter(off_screen=True, window_size=(900, 700))
-plotter.add_mesh(cloud, scalars="disparity (px)", cmap="turbo", point_size=3, render_points_as_spheres=False)
-plotter.add_axes()
-centre = np.asarray(cloud.center)
-span = max(float(np.ptp(cloud.points, axis=0).max()), 0.1)
-# from in front of the patch, a little to the left and above (x, depth, up)
-plotter.camera_position = [tuple(centre + np.array([-0.8, -2.0, 1.0]) * span), tuple(centre), (0, 0, 1)]
-plotter.screenshot(sys.argv[2])
-plotter.close()
-"""
-
-
-def render_patch_pyvista(local_surface, path, *, step: int = 2, timeout_s: float = 120.0) -> bool:
+def render_patch_pyvista(local_surface, path, *, step: int = 2, timeout_s: float = RENDER_TIMEOUT_S) -> bool:
     """An off-screen pyvista render of the patch's points (x, depth, up), saved as a PNG.
 
-    The render runs in a child Python process, so that a missing or broken OpenGL
-    stack (which can crash or hang VTK rather than raise) cannot take the notebook
-    down. Returns True when the picture was written, False otherwise (the matplotlib
-    view of :func:`plot_patch_3d` stands in).
+    Drawn by :func:`vsrlib.figures.offscreen.render_png` in a child process, so that a
+    missing or broken OpenGL stack cannot take the notebook down. Returns True when the
+    picture was written, False otherwise (the matplotlib view of :func:`plot_patch_3d`
+    stands in).
     """
-    import os
-    import subprocess
-    import sys
-    import tempfile
-    from pathlib import Path
-
     ls = local_surface
     P = ls.P_left[::step, ::step].reshape(-1, 3)
     d = ls.disparity[::step, ::step].ravel()
     keep = np.isfinite(P).all(axis=1)
     if not keep.any():
         return False
-    path = Path(path)
-    try:
-        import importlib.util
-
-        if importlib.util.find_spec("pyvista") is None:
-            return False
-        with tempfile.TemporaryDirectory() as tmp:
-            data = Path(tmp) / "patch.npz"
-            np.savez(data, points=np.column_stack([P[keep, 0], P[keep, 2], -P[keep, 1]]), disparity=d[keep])
-            target = Path(tmp) / "render.png"
-            done = subprocess.run([sys.executable, "-c", _PYVISTA_SCRIPT, str(data), str(target)],
-                                  capture_output=True, timeout=timeout_s, env={**os.environ, "PYVISTA_OFF_SCREEN": "true"})
-            if done.returncode != 0 or not target.is_file():
-                return False
-            path.write_bytes(target.read_bytes())
-        return True
-    except Exception:  # no pyvista, no OpenGL, a timeout: the matplotlib view stands in
+    shown = np.column_stack([P[keep, 0], P[keep, 2], -P[keep, 1]])
+    centre = (shown.min(axis=0) + shown.max(axis=0)) / 2          # pyvista's centre: its bounds' middle
+    span = max(float(np.ptp(shown, axis=0).max()), 0.1)
+    # from in front of the patch, a little to the left and above (x, depth, up)
+    camera = [centre + np.array([-0.8, -2.0, 1.0]) * span, centre, (0.0, 0.0, 1.0)]
+    png, _ = render_png(shown, d[keep], scalar_title="disparity (px)", camera_position=camera, cmap="turbo",
+                        point_size=3.0, window_size=(900, 700), axes=True, timeout_s=timeout_s)
+    if png is None:
         return False
+    Path(path).write_bytes(png)
+    return True
 
 
 def plot_disparity_profile(local_surface, true_disparity, true_depth, row: int, *, columns=None):

@@ -57,6 +57,7 @@ from vsrlib.observer.cues.focus_peak import fit_peak
 from vsrlib.observer.cues.focus_search import search_focus, sweep_criteria
 from vsrlib.common.head import SIDES, HeadState, MotorLimitError
 from vsrlib.common.optics import SENSOR_PX, centre_window, check_decimation
+from vsrlib.figures.offscreen import render_png
 
 __all__ = [
     "CONTROLS", "ControlSpec", "control_specs", "control_command", "controls_from_state", "FocusSweep",
@@ -455,6 +456,9 @@ def pyvista_patch_png(surface, *, fixation_point_home=None, max_points: int = 40
                       window_size=(480, 360)) -> tuple[bytes | None, str]:
     """An off-screen pyvista rendering of a patch, as PNG bytes, if pyvista can render here.
 
+    Drawn in a child process (:func:`vsrlib.figures.offscreen.render_png`): a broken
+    OpenGL stack that crashes or hangs VTK must not take the notebook's kernel down.
+
     Returns
     -------
     png : bytes or None
@@ -463,33 +467,18 @@ def pyvista_patch_png(surface, *, fixation_point_home=None, max_points: int = 40
     note : str
         What happened, for people.
     """
-    try:
-        import pyvista
-
-        pyvista.OFF_SCREEN = True
-        P = _patch_points(surface, max_points)
-        if not len(P):
-            return None, "pyvista: no valid points to draw"
-        shown = np.column_stack([P[:, 0], P[:, 2], -P[:, 1]])   # x, z, up: upright, like the scatter
-        plotter = pyvista.Plotter(off_screen=True, window_size=list(window_size))
-        try:
-            plotter.add_points(shown, scalars=P[:, 2], point_size=2.0, cmap="viridis",
-                               scalar_bar_args={"title": "z (m)"})
-            if fixation_point_home is not None:
-                F = np.asarray(fixation_point_home, float)
-                plotter.add_points(np.array([[F[0], F[2], -F[1]]]), color="red", point_size=14.0,
-                                   render_points_as_spheres=True)
-            # from in front of the patch, above and to the left, so that its curvature shows
-            plotter.view_vector((-0.5, -1.0, 0.8), viewup=(0.0, 0.0, 1.0))
-            rgb = plotter.screenshot(return_img=True)
-        finally:
-            plotter.close()
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2BGR))
-        if not ok:
-            return None, "pyvista: the rendering could not be encoded"
-        return buf.tobytes(), f"pyvista {pyvista.__version__}: {len(P)} points"
-    except Exception as e:  # no pyvista, or no OpenGL: the scatter is enough
-        return None, f"pyvista not available here ({type(e).__name__}: {e})"
+    P = _patch_points(surface, max_points)
+    if not len(P):
+        return None, "pyvista: no valid points to draw"
+    shown = np.column_stack([P[:, 0], P[:, 2], -P[:, 1]])   # x, z, up: upright, like the scatter
+    marker = None
+    if fixation_point_home is not None:
+        F = np.asarray(fixation_point_home, float)
+        marker = (F[0], F[2], -F[1])
+    # from in front of the patch, above and to the left, so that its curvature shows
+    png, note = render_png(shown, P[:, 2], scalar_title="z (m)", marker=marker, view_vector=(-0.5, -1.0, 0.8),
+                           view_up=(0.0, 0.0, 1.0), cmap="viridis", point_size=2.0, window_size=window_size)
+    return png, (f"{note}: {len(P)} points" if png is not None else note)
 
 
 # ----------------------------------------------------------------- the explorer

@@ -136,15 +136,21 @@ def _cell(text) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def _parameters_used(executed: Path) -> dict:
-    """Parameters papermill gave an executed notebook (OUT_DIR, a temporary path, left out)."""
+PARAMETERS_FILE = "parameters.json"
+"""Written by the runner beside ``metrics.json``: the parameters papermill gave the notebook."""
+
+
+def _parameters_used(folder: Path) -> dict | None:
+    """The parameters a notebook was run with (``parameters.json``), None when it has none.
+
+    The runner writes that file and it is committed, so the report says the same on a
+    fresh checkout as where the notebooks ran (the executed ``.ipynb`` is not committed).
+    """
     try:
-        nb = json.loads(executed.read_text(encoding="utf-8"))
-        params = dict(nb["metadata"]["papermill"]["parameters"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return {}
-    params.pop("OUT_DIR", None)
-    return params
+        params = json.loads((folder / PARAMETERS_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return params if isinstance(params, dict) else None
 
 
 def _read_metrics(folder: Path):
@@ -509,12 +515,11 @@ def _notebook_section(name: str, spec: NotebookSpec, m: dict | None, folder: Pat
             return lines
     if m is None:
         return lines + ["Not run yet (no `metrics.json`).", ""]
-    executed = folder / f"{name}.ipynb"
-    if executed.is_file():
+    used = _parameters_used(folder)
+    if used is not None:
         # the executed notebook is a record of the run, written by `make reproduce` but not
         # committed (its outputs carry timings), so it is named, not linked
         lines += [f"Executed notebook: `{name}/{name}.ipynb` (written by `make reproduce`, not committed)", ""]
-        used = _parameters_used(executed)
         if used:
             lines += ["Parameters: " + ", ".join(f"`{k} = {v!r}`" for k, v in sorted(used.items())), ""]
     figures = sorted(p.name for p in folder.glob("*.png"))

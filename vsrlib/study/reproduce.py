@@ -74,7 +74,9 @@ repository root) into ``results/.tmp-<name>/`` with ``OUT_DIR`` pointing there; 
 executed copy is saved there as ``<name>.ipynb``, without the metadata that depends on
 the run (:func:`strip_run_metadata`). The executed copy is a record of the run (its
 outputs show timings and progress) and is not committed (``.gitignore``); nor are the
-``timings.csv`` files some notebooks write beside their tables. Only after it succeeds and wrote its
+``timings.csv`` files some notebooks write beside their tables. The parameters it was given
+(``OUT_DIR`` left out) are written beside its results as ``parameters.json``, which is
+committed, so the report says the same on a fresh checkout. Only after it succeeds and wrote its
 outputs is ``results/<name>/`` replaced by it (old folder renamed aside, new one
 renamed in, old deleted), so a failing notebook leaves the previous results of that
 notebook untouched. A failure stops the run with a message naming the notebook, the
@@ -92,6 +94,7 @@ paths resolved against the repository root, the fallbacks for missing inputs) is
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -101,7 +104,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from vsrlib.common.files import atomic_write_text
-from vsrlib.study.report import COMPARISONS, write_report
+from vsrlib.study.report import COMPARISONS, PARAMETERS_FILE, write_report
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 """The repository root: notebooks run with it as working directory."""
@@ -655,6 +658,9 @@ def _run_one(spec: NotebookSpec, parameters: dict, results: Path, progress: bool
         raise NotebookFailed(f"notebook {spec.name} could not be executed: {type(e).__name__}: {e}"
                              f"\n  (the previous {results / spec.name} is untouched)") from None
     strip_run_metadata(executed)
+    # committed (the executed notebook is not): the report names what each notebook was run with
+    used = {k: v for k, v in sorted(parameters.items()) if k != "OUT_DIR"}
+    atomic_write_text(tmp / PARAMETERS_FILE, json.dumps(used, indent=1) + "\n")
     missing = [o for o in spec.outputs if not (tmp / o).is_file()]
     if missing:
         raise NotebookFailed(f"notebook {spec.name} ran but did not write its declared outputs {missing} "
