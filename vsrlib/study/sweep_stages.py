@@ -26,7 +26,11 @@ so a row's names are the notebook's ``metrics.json`` names:
   those when its registration failed, its neighbourhood when focus failed); its ``visibility``
   parameter ``none`` (every point the merge filter keeps) or ``home`` (only those the home
   origin sees, with the fine focus lattice as one more hypothesis:
-  :func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`).
+  :func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`); its ``monocular`` parameter
+  the views of the map's holes by focus at 105 mm after the fixations (0: none;
+  :func:`vsrlib.observer.fill.fill_by_monocular_focus`, 2 at most in a quick task), the row's
+  map figures then those of the filled map and ``monocular.*`` what the views cost and added
+  (:func:`vsrlib.evaluate.monocular.filled_reconstruction_metrics`).
 * ``ablation`` (notebook 07): every single cue beside the integrated maps, and the abstract's
   claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`); its ``scan`` parameter
   ``paper`` (the cues revisit the paper-mode run's head states; paper and full-grid maps) or
@@ -153,7 +157,9 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     from vsrlib.evaluate.stereo import stereo_metrics
     from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.observer.select.targets import TargetWeights
-    from vsrlib.study.sweep_config import TARGET_CRITERIA
+    from vsrlib.evaluate.monocular import filled_reconstruction_metrics
+    from vsrlib.observer.fill import MonocularOptions, fill_by_monocular_focus
+    from vsrlib.study.sweep_config import MONOCULAR_MAX, TARGET_CRITERIA
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
@@ -175,7 +181,12 @@ def _reconstruct(task: dict, payload: dict) -> dict:
                       merge_filter=MergeFilterOptions(home_visibility=home),
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
                       progress=False)
-    metrics = reconstruction_metrics(world, run)
+    views = min(task.get("monocular") or 0, 2 if task["quick"] else MONOCULAR_MAX)
+    if views and run.map is not None:
+        fill = fill_by_monocular_focus(world.device, calibration, run.map, options=MonocularOptions(aims=views))
+        metrics = filled_reconstruction_metrics(world, run, fill)
+    else:
+        metrics = reconstruction_metrics(world, run)
     if run.records and run.records[0] is not None:
         metrics["first_fixation"] = fixation_metrics(world, run.records[0])
     if run.surfaces and run.surfaces[0] is not None:
