@@ -12,7 +12,7 @@ from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--retry-after-failure",
-           "--step-deg", "--quick", "--no-progress", "--home-visibility")
+           "--step-deg", "--quick", "--no-progress", "--home-visibility", "--monocular")
 
 
 def test_help_documents_every_option(capsys):
@@ -43,6 +43,7 @@ def test_subcommand_plugs_into_a_parent_parser(capsys):
     (["--k5", "-0.5"], "must be a finite number >= 0"),
     (["--step-deg", "45"], "0 < step <= 20"),
     (["--seed", "-3"], "must be an integer >= 0"),
+    (["--monocular", "-1"], "must be an integer >= 0"),
 ])
 def test_bad_option_values_exit_2(tmp_path, capsys, argv, message):
     out = tmp_path / "out"
@@ -96,6 +97,23 @@ def test_one_fixation_run_writes_everything(tmp_path, capsys):
     assert m["mean_abs_rel_error"] < 0.0015 and m["gross_error_fraction"] <= 0.001
     assert load_map(out / "surface_map.npz").n_mapped == m["map_cells"] > 1000
     assert "1 fixation(s)" in capsys.readouterr().out
+
+
+def test_monocular_views_fill_the_map_and_say_what_they_added(tmp_path, capsys):
+    """--monocular 1: the loop's products as without it, and the filled map in monocular/."""
+    out = tmp_path / "run"
+    assert cli.main(["--fixations", "1", "--mode", "full_grid", "--out", str(out), "--quick", "--no-progress",
+                     "--monocular", "1"]) == 0
+    assert {"map.npz", "fill_log.csv"} <= {p.name for p in (out / "monocular").iterdir()}
+    m = json.loads((out / "metrics.json").read_text())
+    mono = m["monocular"]
+    loop_map, filled = load_map(out / "surface_map.npz"), load_map(out / "monocular" / "map.npz")
+    assert loop_map.n_mapped == m["map_cells"] and filled.n_mapped == m["map_cells"] + mono["cells_new"]
+    assert mono["views"] == 1 and mono["frames"] > 0 and mono["coverage_before"] == pytest.approx(m["coverage"])
+    # against truth: what the view added is accurate (measured on the lab, seed 0: all within 1 %)
+    assert mono["added"]["cells"] > 100 and mono["added"]["within_1pct"] >= 0.95
+    assert mono["coverage_after"] > mono["coverage_before"]
+    assert "monocular views: 1" in capsys.readouterr().out
 
 
 def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):

@@ -110,6 +110,16 @@ visibility = ["none", "home"]
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+after_failure = "retry_registration"
+monocular = 8
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -135,12 +145,12 @@ def _lab_without_barrel(folder):
 
 @pytest.fixture(scope="module")
 def quick_sweep(tmp_path_factory):
-    """A small real sweep (about 150 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
+    """A small real sweep (about 170 s serial) for notebooks 07, 08 and 09: quick focus tasks at noise 0, 1 and 2,
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
-    with both rules after a failure: 08's fixation budget; each also with visibility = home) and of the lab
-    without its barrel, and one-fixation ablations of the lab (on paper
-    mode's scan and on the full mode's own)."""
+    with both rules after a failure: 08's fixation budget; each also with visibility = home; the two-fixation
+    one retrying after a failed registration also with two monocular views) and of the lab without its barrel,
+    and one-fixation ablations of the lab (on paper mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
     config.write_text(QUICK_SWEEP.format(root=rp.REPO_ROOT, out=folder / "out",
@@ -491,12 +501,12 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 17 reconstructions (one verged, one with
-    # image-structure targets, one joint, six full-grid with surface continuation, three of them with
-    # visibility = home, which the summaries of the paper's loop leave out: lab paper and full grid still have
-    # 2 seeds each), two ablations (both scans)
-    assert m["rows_read"] == len(raw) == 25 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 17, "ablation": 2}
+    # every row of the table was read, none failed: 6 focus tasks, 18 reconstructions (one verged, one with
+    # image-structure targets, one joint, seven full-grid with surface continuation, three of them with
+    # visibility = home and one with monocular views, which the summaries of the paper's loop leave out: lab
+    # paper and full grid still have 2 seeds each), two ablations (both scans)
+    assert m["rows_read"] == len(raw) == 26 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 18, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -537,6 +547,7 @@ def test_08_robustness(quick_results, quick_sweep):
     assert not claims["note"].str.startswith("undecidable").any()
     _check_budget(m, raw, quick_results / "08_robustness")
     _check_visibility(m, raw, quick_results / "08_robustness")
+    _check_monocular(m, raw, quick_results / "08_robustness")
 
 
 def _check_budget(m, raw, out):
@@ -547,7 +558,7 @@ def _check_budget(m, raw, out):
     assert m["budget_after_failure"] == "retry_registration"
     assert m["budget_by_loop"]["retry"] == {}       # the quick sweep has no row retrying after every failure
     grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")
-                & (raw["visibility"] != "home")]
+                & (raw["visibility"] != "home") & (raw["monocular"].fillna(0) == 0)]
     by_cause = grown["after_failure"] == "retry_registration"
     one = grown[(grown["fixations"] == 1) & ~by_cause].iloc[0]
     two = grown[(grown["fixations"] == 2) & by_cause].iloc[0]
@@ -581,7 +592,8 @@ def _check_visibility(m, raw, out):
     """08's home-visibility section on the quick sweep: the lab's one- and two-fixation runs with and without."""
     import pandas as pd
 
-    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")]
+    grown = raw[(raw["stage"] == "reconstruct") & (raw["mode"] == "full_grid") & (raw["continuation"] == "planes")
+                & (raw["monocular"].fillna(0) == 0)]
     home = grown[grown["visibility"] == "home"]
     for loop, fixations, after_failure in (("six", 1, "leave"), ("budget", 2, "retry_registration")):
         lab = m["visibility"][loop]["by_scene"]["lab"]
@@ -599,6 +611,28 @@ def _check_visibility(m, raw, out):
         assert (out / f"visibility_{loop}.png").is_file()
     table = pd.read_csv(out / "visibility_summary.csv")
     assert set(table["visibility"]) == {"none", "home"} and set(table["fixations"]) == {1, 2}
+
+
+def _check_monocular(m, raw, out):
+    """08's monocular section on the quick sweep: two views after the lab's two-fixation loop."""
+    import pandas as pd
+
+    rows = raw[(raw["stage"] == "reconstruct") & (raw["monocular"].fillna(0) == 8)]
+    assert len(rows) == 1 and m["monocular_views"] == 8
+    row = rows.iloc[0]
+    plain = raw[(raw["stage"] == "reconstruct") & (raw["fixations"] == 2) & (raw["visibility"] != "home")
+                & (raw["after_failure"] == "retry_registration") & (raw["monocular"].fillna(0) == 0)].iloc[0]
+    # the loop before the views is the same task's loop without them, and both are scored by truth
+    assert row["monocular.before.coverage"] == pytest.approx(plain["coverage"], rel=1e-12)
+    assert row["monocular.views"] == 2 and row["monocular.frames"] > 0
+    lab = m["monocular"]["by_scene"]["lab"]
+    assert lab["seeds"] == 1 and lab["coverage_after"] == pytest.approx(row["coverage"], rel=1e-9)
+    # measured: 2 views, 83 frames, 1 660 cells added, all within 1 % (coverage 0.389 -> 0.403)
+    assert lab["coverage_gain"] >= 0.005 and lab["added_cells"] >= 500
+    assert lab["added_within_1pct"] >= 0.95 and lab["added_gross"] <= 0.01
+    assert m["monocular"]["min_scene_median_added_within_1pct"] == lab["added_within_1pct"]
+    assert (out / "monocular_views.png").is_file()
+    assert list(pd.read_csv(out / "monocular_summary.csv")["scene"]) == ["lab"]
 
 
 @pytest.mark.notebooks

@@ -137,6 +137,15 @@ def _row(k: int, target, reason: str, t0: float, view=None, points: int = 0, cel
             "points": points, "cells_new": cells_new, "seconds": time.perf_counter() - t0}
 
 
+def _checked(options, surface_map, field):
+    options = options if options is not None else MonocularOptions()
+    if not isinstance(options, MonocularOptions):
+        raise TypeError(f"options must be a MonocularOptions, got {type(options).__name__}")
+    if not isinstance(surface_map, SurfaceMap):
+        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
+    return options, check_field(field)
+
+
 def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: SurfaceMap, *,
                             options: MonocularOptions | None = None, field=FIELD_OF_INTEREST_RAD,
                             keep_views: bool = False) -> MonocularFill:
@@ -164,12 +173,7 @@ def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: S
     ----------
     .. [1] Abbott & Ahuja, ICCV 1988, Sections 2.3 and 7.
     """
-    options = options if options is not None else MonocularOptions()
-    if not isinstance(options, MonocularOptions):
-        raise TypeError(f"options must be a MonocularOptions, got {type(options).__name__}")
-    if not isinstance(surface_map, SurfaceMap):
-        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
-    field = check_field(field)
+    options, field = _checked(options, surface_map, field)
     out = surface_map.copy()
     first_fixation = int(max(out.fixation_grid().max(), 0)) + 1
     rows, tried, views = [], [], []

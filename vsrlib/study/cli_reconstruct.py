@@ -130,6 +130,27 @@ def write_reconstruction(world, reconstruction, out_dir, *, extra_metrics: dict 
     return metrics
 
 
+def write_monocular_fill(world, calibration, reconstruction, out_dir, *, views: int, progress: bool = False) -> dict:
+    """Fill the reconstruction's final map by monocular views and write the result into ``out_dir``.
+
+    ``map.npz`` (the filled map), ``fill_log.csv`` (one row per view); returns the fill's
+    figures against truth (:func:`vsrlib.evaluate.monocular.fill_metrics`).
+    """
+    from vsrlib.common.files import atomic_write_bytes
+    from vsrlib.evaluate.monocular import fill_metrics
+    from vsrlib.observer.fill import MonocularOptions, fill_by_monocular_focus
+    from vsrlib.observer.map.io import save_map
+
+    if progress:
+        print(f"monocular views of the map's holes at 105 mm: {views} ...", file=sys.stderr)
+    fill = fill_by_monocular_focus(world.device, calibration, reconstruction.map, options=MonocularOptions(aims=views))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_map(fill.map, out / "map.npz")
+    atomic_write_bytes(out / "fill_log.csv", fill.log.to_csv(index=False, float_format="%.6g").encode())
+    return fill_metrics(world, reconstruction.map, fill, field=tuple(reconstruction.parameters["field_rad"]))
+
+
 # ---------------------------------------------------------------------- command line
 def _at_least(minimum, cast):
     """An argparse type: ``cast`` of the text, finite and >= ``minimum``."""
@@ -195,6 +216,10 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                         "lattice of focus windows (16 px every 8 px, on the focus grid's own frames) seeds "
                         "stereo on surfaces too thin for the 10 x 10 grid, so that they are seen to hide "
                         "(an extension; the sweep's visibility = home)")
+    p.add_argument("--monocular", type=_at_least(0, int), default=0, metavar="VIEWS",
+                   help="after the fixations, this many views of the map's holes by monocular focus at 105 mm "
+                        "(an extension; the sweep's monocular): the filled map goes to OUT/monocular/, what the "
+                        "views cost and added to metrics.json's 'monocular' (default 0: none)")
     p.add_argument("--retry-after-failure", nargs="?", const="any", default=None, choices=FAILED_CAUSES,
                    metavar="CAUSES",
                    help="a fixation that fails leaves only the directions it tried, not their whole "
@@ -335,6 +360,10 @@ def _print_summary(metrics: dict, rec, out: Path) -> None:
     print(f"map: {metrics['map_cells']} cells, mean |rel. error| {100 * metrics['mean_abs_rel_error']:.3f} %, "
           f"gross {100 * metrics['gross_error_fraction']:.3f} %, coverage {100 * metrics['coverage']:.1f} % of "
           f"the field; occlusion predicted from the map: {metrics['occlusion_predicted_from_map']}")
+    if "monocular" in metrics:
+        m = metrics["monocular"]
+        print(f"monocular views: {m['views']} ({m['frames']} frames), {m['cells_new']} cells added, coverage "
+              f"{100 * m['coverage_before']:.1f} -> {100 * m['coverage_after']:.1f} % (the filled map: monocular/)")
     print(f"written to {out}")
 
 
@@ -369,9 +398,12 @@ def run(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        metrics = write_reconstruction(world, rec, tmp, scene=scene, pyvista=not args.quick, extra_metrics={
-            "seed": args.seed, "scene": str(scene_path), "quick": bool(args.quick),
-            "calibration_source": calibration_source})
+        extra = {"seed": args.seed, "scene": str(scene_path), "quick": bool(args.quick),
+                 "calibration_source": calibration_source}
+        if args.monocular and rec.map is not None:
+            extra["monocular"] = write_monocular_fill(world, calibration, rec, tmp / "monocular", views=args.monocular,
+                                                      progress=not args.no_progress)
+        metrics = write_reconstruction(world, rec, tmp, scene=scene, pyvista=not args.quick, extra_metrics=extra)
         _move_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -19,9 +19,12 @@ One view (:func:`monocular_view`):
    a range image about home: a point home cannot see would land on the occluder's
    direction with the wrong range). The long view's own depths block, and where it kept
    none (a surface out of the sweep's span, a mixed or blank window) a surface may stand
-   nearer than the sweep: that blocks from the sweep's near end; but home's line of sight to a point near the view's edge leaves the 3.6 deg
-   view (the left camera is 0.14 m beside home), so the same pose is also swept at
-   17.5 mm (one coarse focus grid, six times the view) and its depths block too.
+   nearer than the sweep: that blocks from the sweep's near end. But home's line of sight
+   to a point near the view's edge leaves the 3.6 deg view (the left camera is 0.14 m
+   beside home), so the same pose is also swept at 17.5 mm (one focus lattice, six times
+   the view), and its depths block too, both along each line of sight and as a range image
+   about home (:func:`hidden_behind`: a thin surface, which a line of sight crosses in a
+   few centimetres of depth).
 
 Each point's range standard deviation is the peak's step quantisation (one sweep
 spacing over sqrt 12) through the calibration's metres per step.
@@ -59,8 +62,8 @@ MONOCULAR_F_NUMBER = 2.8
 MONOCULAR_GRID = (32, 32)
 """Windows of the view: 16 px, 0.11 deg at 105 mm (a map cell is 0.1 deg)."""
 CONTEXT_GRID = (63, 63)
-"""Windows of the same pose's 17.5 mm view (16 px every 8 px, :func:`~vsrlib.observer.cues.focus_grid.overlapping_windows`),
-which shows what could stand between home and the long view; a pixel takes its windows' nearest depth."""
+"""Windows of the same pose's 17.5 mm view (16 px every 8 px,
+:func:`~vsrlib.observer.cues.focus_grid.overlapping_windows`), which shows what could stand between home and the long view; a pixel takes its windows' nearest depth."""
 OWN_MARGIN = 0.005
 """A line of sight blocked where it runs deeper than the long view's own depth by this share."""
 CONTEXT_MARGIN = 0.04
@@ -140,7 +143,8 @@ def sweep_steps_for(calibration: FocusCalibration, range_m, f_number: float, *, 
     steps = np.unique(np.round(np.linspace(s[0], s[1], n)).astype(int))
     if steps.size < 3:
         raise FocusRangeError(f"range {lo:.3f}..{hi:.3f} m lies outside what the lens can focus at "
-                              f"{calibration.zoom_m * 1e3:g} mm (focus steps {s[0]:.0f}..{s[1]:.0f} of 0..{FOCUS_STEPS})")
+                              f"{calibration.zoom_m * 1e3:g} mm (focus steps {s[0]:.0f}..{s[1]:.0f} "
+                              f"of 0..{FOCUS_STEPS})")
     return steps
 
 
@@ -176,8 +180,8 @@ def pixel_depths(depth_m: np.ndarray, windows, *, agreement: float = 0.03, size:
     with np.errstate(invalid="ignore"):
         out = ((1 - a) * (1 - b) * corners[0] + (1 - a) * b * corners[1] + a * (1 - b) * corners[2]
                + a * b * corners[3])
-        spread = np.nanmax(corners, axis=0) - np.nanmin(corners, axis=0)
-        ok = np.all(np.isfinite(corners), axis=0) & (spread <= agreement * np.nanmin(corners, axis=0))
+        spread = corners.max(axis=0) - corners.min(axis=0)     # NaN where one is missing (then not ok)
+        ok = np.all(np.isfinite(corners), axis=0) & (spread <= agreement * corners.min(axis=0))
     return np.where(ok, out, np.nan)
 
 
@@ -272,6 +276,35 @@ def _window_map(window_values: np.ndarray, windows, size: int = SENSOR_PX) -> np
     return out
 
 
+def _hidden_pixels(depth: np.ndarray, near_m: float, wide: FocusGrid, state: HeadState) -> np.ndarray:
+    """(H, W) bool: the long view's pixels with a depth whose line of sight from home is blocked."""
+    left2home = camera2home(state, "left")
+    rows, cols = np.nonzero(np.isfinite(depth))
+    points = pixel_directions(state.zoom, rows, cols) * depth[rows, cols][:, None]
+    # where the long view kept no depth (out of the sweep's span, mixed, blank) a surface may stand
+    # nearer than the sweep: conservative, it blocks from the sweep's near end
+    own = np.where(np.isfinite(depth), depth, near_m)
+    context = _window_map(wide.depth_m, wide.cell_windows)
+    seen = np.isfinite(context)
+    context_home = transform_points(left2home, pixel_directions(ZOOM_MIN_M, *np.nonzero(seen))
+                                    * context[seen][:, None])
+    hidden = hidden_from_home_by_view(points, [(own, state.zoom, OWN_MARGIN), (context, ZOOM_MIN_M, CONTEXT_MARGIN)],
+                                      left2home)
+    hidden |= hidden_behind(transform_points(left2home, points), context_home)
+    out = np.zeros(depth.shape, bool)
+    out[rows[hidden], cols[hidden]] = True
+    return out
+
+
+def _range_sigma(cal: FocusCalibration, depth: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """(H, W) m: the peak's step quantisation (one sweep spacing over sqrt 12) through the metres per step."""
+    spacing = float(np.median(np.diff(steps))) if steps.size > 1 else 1.0
+    known = np.isfinite(depth)
+    step = np.asarray(cal.step_for(np.where(known, depth, float(cal.distance(steps[-1])))), float)
+    metres_per_step = np.abs(np.asarray(cal.distance(step + 0.5)) - np.asarray(cal.distance(step - 0.5)))
+    return np.where(known, metres_per_step * spacing / math.sqrt(12.0), np.nan)
+
+
 def monocular_view(device, calibration: LensCalibration, target_home, *, range_m, grid=MONOCULAR_GRID,
                    zoom_m: float = ZOOM_MAX_M, f_number: float = MONOCULAR_F_NUMBER, max_frames: int = 32,
                    agreement: float = 0.03) -> MonocularView:
@@ -288,12 +321,10 @@ def monocular_view(device, calibration: LensCalibration, target_home, *, range_m
         Span of in-focus distances to sweep.
     grid : (int, int)
         Windows tiling the left image (default :data:`MONOCULAR_GRID`).
-    zoom_m, f_number : float
-    max_frames : int
-        Most frames of the sweep.
+    zoom_m, f_number, max_frames : float, float, int
+        Lens settings of the sweep, and its most frames.
     agreement : float
-        Relative depth agreement of neighbouring windows (a window across a depth edge
-        disagrees with its neighbours).
+        Relative depth agreement of neighbouring windows.
 
     Returns
     -------
@@ -319,32 +350,18 @@ def monocular_view(device, calibration: LensCalibration, target_home, *, range_m
     kept = agreeing_windows(g.depth_m, agreement=agreement)
     depth = pixel_depths(np.where(kept, g.depth_m, np.nan), g.cell_windows, agreement=agreement)
     near_m = float(cal.distance(steps[-1]))
-    # where the long view kept no depth (out of the sweep's span, mixed, blank) a surface may stand
-    # nearer than the sweep: conservative, it blocks from the sweep's near end
-    own = np.where(np.isfinite(depth), depth, near_m)
     # the same pose at 17.5 mm: six times the view, so the surfaces that could stand between
     # home and the long view's points are seen too (coarse depths, hence the wide margin)
     device.move(zoom=ZOOM_MIN_M)
     wide = focus_grid(device, "left", calibration, grid=(1, 1), fine_grid=CONTEXT_GRID).fine
-    left2home = camera2home(state, "left")
-    rows, cols = np.nonzero(np.isfinite(depth))
-    points = pixel_directions(state.zoom, rows, cols) * depth[rows, cols][:, None]
-    context = _window_map(wide.depth_m, wide.cell_windows)
-    seen = np.isfinite(context)
-    context_home = transform_points(left2home, pixel_directions(ZOOM_MIN_M, *np.nonzero(seen)) * context[seen][:, None])
-    hidden = hidden_from_home_by_view(points, [(own, state.zoom, OWN_MARGIN), (context, ZOOM_MIN_M, CONTEXT_MARGIN)],
-                                      left2home)
-    hidden |= hidden_behind(transform_points(left2home, points), context_home)
-    depth[rows[hidden], cols[hidden]] = np.nan
+    hidden = _hidden_pixels(depth, near_m, wide, state)
+    depth[hidden] = np.nan
     rows, cols = np.mgrid[0:SENSOR_PX, 0:SENSOR_PX]
     P_left = pixel_directions(state.zoom, rows, cols) * depth[..., None]
-    spacing = float(np.median(np.diff(steps))) if steps.size > 1 else 1.0
-    step = np.asarray(cal.step_for(np.where(np.isfinite(depth), depth, near_m)), float)
-    metres_per_step = np.abs(np.asarray(cal.distance(step + 0.5)) - np.asarray(cal.distance(step - 0.5)))
-    sigma = np.where(np.isfinite(depth), metres_per_step * spacing / math.sqrt(12.0), np.nan)
     conf = _window_map(np.where(kept, g.confidence, np.nan), g.cell_windows)
     confidence = np.where(np.isfinite(depth), np.nan_to_num(conf, nan=0.0), 0.0)
-    return MonocularView(P_left=P_left, sigma_m=sigma, confidence=confidence, state=state, grid=g,
+    return MonocularView(P_left=P_left, sigma_m=_range_sigma(cal, depth, steps), confidence=confidence, state=state,
+                         grid=g,
                          frames=int(device.frames_grabbed - frames0), windows_kept=int(kept.sum()),
                          windows_measured=int(np.isfinite(g.depth_m).sum()), pixels_hidden=int(hidden.sum()),
                          context=wide)

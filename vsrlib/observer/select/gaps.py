@@ -75,6 +75,15 @@ def _near(tried, azimuth: float, elevation: float, radius: float) -> bool:
     return any(math.hypot(azimuth - a, elevation - e) < radius for a, e in tried)
 
 
+def _checked(surface_map, field, tile_rad, ring_cells, min_cells, range_margin):
+    if not isinstance(surface_map, SurfaceMap):
+        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
+    return (check_field(field), check_number("tile_rad", tile_rad, lo=surface_map.resolution, hi=math.pi / 2),
+            check_number("ring_cells", ring_cells, lo=1, hi=500, integer=True),
+            check_number("min_cells", min_cells, lo=1, integer=True),
+            check_number("range_margin", range_margin, lo=0.0, hi=0.9))
+
+
 def gap_targets(surface_map: SurfaceMap, *, field=FIELD_OF_INTEREST_RAD, tile_rad: float = 0.8 * LONG_VIEW_RAD,
                 ring_cells: int = 20, min_cells: int = 150, range_margin: float = 0.15,
                 tried=()) -> list[GapTarget]:
@@ -102,13 +111,8 @@ def gap_targets(surface_map: SurfaceMap, *, field=FIELD_OF_INTEREST_RAD, tile_ra
     list of GapTarget
         Largest ``unmapped_cells`` first.
     """
-    if not isinstance(surface_map, SurfaceMap):
-        raise TypeError(f"surface_map must be a SurfaceMap, got {type(surface_map).__name__}")
-    field = check_field(field)
-    tile_rad = check_number("tile_rad", tile_rad, lo=surface_map.resolution, hi=math.pi / 2)
-    ring = check_number("ring_cells", ring_cells, lo=1, hi=500, integer=True)
-    min_cells = check_number("min_cells", min_cells, lo=1, integer=True)
-    margin = check_number("range_margin", range_margin, lo=0.0, hi=0.9)
+    field, tile_rad, ring, min_cells, margin = _checked(surface_map, field, tile_rad, ring_cells, min_cells,
+                                                        range_margin)
     mapped = surface_map.mapped
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * ring + 1, 2 * ring + 1))
     near_mapped = cv2.dilate(mapped.astype(np.uint8), kernel).astype(bool)

@@ -1,0 +1,115 @@
+"""The sweep's ``monocular`` rows: what views of the map's holes by focus at 105 mm bought, per scene.
+
+Each row with ``monocular = N`` ran the loop, then N views
+(:func:`vsrlib.observer.fill.fill_by_monocular_focus`) and was scored by ground truth twice:
+the loop's map (``monocular.before.*``) and the filled map (the row's own figures), with the
+cells the views added scored on their own (``monocular.added.*``: their share within 1 % of
+the true range, and beyond 5 %). Here those figures are gathered per scene over the seeds.
+Nothing is the observer's own flag.
+
+References
+----------
+.. [1] A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic integration of focus,
+   camera vergence, and stereo", ICCV 1988, Sections 2.3 and 7.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from vsrlib.evaluate.sweep_summary import _median, _plain_number, select_rows, tidy_table
+
+__all__ = ["MONOCULAR_COLUMNS", "monocular_rows", "monocular_summary", "monocular_metrics"]
+
+MONOCULAR_COLUMNS = {
+    "coverage_before": "monocular.before.coverage", "coverage_after": "coverage",
+    "gross_before": "monocular.before.field_gross_error_fraction", "gross_after": "field_gross_error_fraction",
+    "mae_before": "monocular.before.field_mean_abs_rel_error", "mae_after": "field_mean_abs_rel_error",
+    "frames_loop": "monocular.before.frames", "frames_views": "monocular.frames",
+    "views_merged": "monocular.views_merged", "added_cells": "monocular.added.cells",
+    "added_within_1pct": "monocular.added.within_1pct", "added_gross": "monocular.added.gross_fraction",
+}
+"""Per run: name here -> the sweep's column (coverage: share of the field within 1 % of the true
+range; errors over the mapped share of the field)."""
+
+
+def monocular_rows(table: pd.DataFrame, *, views: int, fixations: int = 12, mode: str = "full_grid",
+                   continuation: str = "planes", after_failure: str = "retry_registration", noise_sigma: float = 1.0,
+                   quick: bool | None = False) -> pd.DataFrame:
+    """One row per scene and seed of the runs with ``monocular = views``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``scene``, ``seed`` and the figures of :data:`MONOCULAR_COLUMNS`, plus ``coverage_gain``;
+        empty (with these columns) when the table has none.
+    """
+    if isinstance(views, bool) or not isinstance(views, (int, np.integer)) or views < 1:
+        raise ValueError(f"views must be a number of views >= 1, got {views!r}")
+    rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
+                       continuation=continuation, after_failure=after_failure, monocular=views)
+    rows = rows[rows["fixations"] == fixations]
+    out = pd.DataFrame({"scene": rows["scene_name"], "seed": rows["seed"].astype(int)})
+    for name, column in MONOCULAR_COLUMNS.items():
+        out[name] = pd.to_numeric(rows[column], errors="coerce") if column in rows else np.nan
+    out["coverage_gain"] = out["coverage_after"] - out["coverage_before"]
+    return out.reset_index(drop=True)
+
+
+def monocular_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per scene, :func:`monocular_rows` over its seeds: medians, and the worst seed where it matters.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``scene``, ``seeds``; the medians of coverage before and after, of the gain, of the
+        errors before and after, of the frames (loop, views) and of the added cells, their
+        share within 1 % and beyond 5 %; ``added_within_1pct_worst``, ``added_gross_worst``,
+        ``gain_worst``; ``frames_per_coverage_point`` (median of the views' frames over the
+        gain in percentage points, seeds with a gain only).
+    """
+    records = []
+    for scene in dict.fromkeys(rows["scene"]):
+        g = rows[rows["scene"] == scene]
+        gain = g["coverage_gain"].to_numpy(float)
+        per_point = g["frames_views"].to_numpy(float)[gain > 0] / (100.0 * gain[gain > 0])
+        record = {"scene": scene, "seeds": int(len(g))}
+        record.update({name: _median(g[name].to_numpy(float)) for name in
+                       ("coverage_before", "coverage_after", "coverage_gain", "gross_before", "gross_after",
+                        "mae_before", "mae_after", "frames_loop", "frames_views", "views_merged", "added_cells",
+                        "added_within_1pct", "added_gross")})
+        record.update({"gain_worst": float(np.nanmin(gain)) if len(g) else np.nan,
+                       "added_within_1pct_worst": float(np.nanmin(g["added_within_1pct"])) if len(g) else np.nan,
+                       "added_gross_worst": float(np.nanmax(g["added_gross"])) if len(g) else np.nan,
+                       "frames_per_coverage_point": _median(per_point)})
+        records.append(record)
+    columns = ["scene", "seeds", "coverage_before", "coverage_after", "coverage_gain", "gain_worst", "gross_before",
+               "gross_after", "mae_before", "mae_after", "frames_loop", "frames_views", "frames_per_coverage_point",
+               "views_merged", "added_cells", "added_within_1pct", "added_within_1pct_worst", "added_gross",
+               "added_gross_worst"]
+    return pd.DataFrame(records, columns=columns)
+
+
+def monocular_metrics(summary: pd.DataFrame) -> dict:
+    """The summary as ``metrics.json`` figures.
+
+    Returns
+    -------
+    dict
+        ``by_scene`` (``{scene: {column: value}}``, NaN as None) and over the scenes:
+        ``min_scene_median_added_within_1pct``, ``max_scene_median_added_gross``,
+        ``min_scene_median_gain``, ``max_scene_median_gain``, ``min_scene_median_added_cells``,
+        ``min_scene_median_coverage_after`` (None without rows).
+    """
+    out = {"by_scene": {row["scene"]: {k: _plain_number(v) for k, v in row.items() if k != "scene"}
+                        for _, row in summary.iterrows()}}
+    empty = not len(summary)
+    for key, column, how in (("min_scene_median_added_within_1pct", "added_within_1pct", "min"),
+                             ("max_scene_median_added_gross", "added_gross", "max"),
+                             ("min_scene_median_gain", "coverage_gain", "min"),
+                             ("max_scene_median_gain", "coverage_gain", "max"),
+                             ("min_scene_median_added_cells", "added_cells", "min"),
+                             ("min_scene_median_coverage_after", "coverage_after", "min")):
+        out[key] = None if empty else _plain_number(getattr(summary[column], how)())
+    return out
