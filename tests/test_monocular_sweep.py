@@ -59,6 +59,8 @@ def test_monocular_needs_a_view_count_and_the_figure_a_table():
         plot_monocular(pd.DataFrame())
     fig = plot_monocular(ms.monocular_rows(_table(), views=8), title="t")
     assert len(fig.axes) == 2 and fig.axes[0].get_ylim() == (0.0, 100.0)
+    empty = plot_monocular(ms.monocular_rows(_table(), views=4))
+    assert "no sweep rows with monocular views" in empty.axes[0].texts[0].get_text()
 
 
 def test_the_sweeps_monocular_parameter(tmp_path):

@@ -67,8 +67,14 @@ def plot_monocular(rows: pd.DataFrame, *, title: str = ""):
     fig : matplotlib Figure
         Two panels, scenes along the x axis: each seed's coverage (%) before and after (the
         median gain in points and the views' frames per point written at the bottom), and
-        the added cells' shares within 1 % and beyond 5 % of the true range.
+        the added cells' shares within 1 % and beyond 5 % of the true range; without rows,
+        one line saying so.
     """
+    if isinstance(rows, pd.DataFrame) and not len(rows) and set(_NEEDED) <= set(rows.columns):
+        fig, ax = plt.subplots(figsize=(7.0, 1.6))   # a sweep without such rows: say so, no empty axes
+        ax.axis("off")
+        ax.text(0.5, 0.5, "no sweep rows with monocular views: run `make sweep`", ha="center", va="center")
+        return fig
     check_table("rows", rows, list(_NEEDED), "vsrlib.evaluate.monocular_sweep.monocular_rows")
     scenes = list(dict.fromkeys(rows["scene"]))
     fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 1.6 * len(scenes)) * 1.6, 4.0))
