@@ -19,6 +19,7 @@ References
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass
 from dataclasses import field as dataclass_field
@@ -148,7 +149,7 @@ def _checked(options, surface_map, field):
 
 def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: SurfaceMap, *,
                             options: MonocularOptions | None = None, field=FIELD_OF_INTEREST_RAD,
-                            keep_views: bool = False) -> MonocularFill:
+                            keep_views: bool = False, progress: bool = False) -> MonocularFill:
     """Range the map's holes by monocular focus at 105 mm, at most ``options.aims`` views.
 
     Parameters
@@ -163,22 +164,23 @@ def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: S
         Holes are looked for inside it.
     keep_views : bool
         Keep every view in the result (for figures).
+    progress : bool
+        Show a tqdm progress bar (on stderr), one step a view.
 
     Returns
     -------
     MonocularFill
-        The head is back at 17.5 mm.
-
-    References
-    ----------
-    .. [1] Abbott & Ahuja, ICCV 1988, Sections 2.3 and 7.
+        The head is back at 17.5 mm. (References: the module's.)
     """
     options, field = _checked(options, surface_map, field)
     out = surface_map.copy()
     first_fixation = int(max(out.fixation_grid().max(), 0)) + 1
+    from tqdm import tqdm
+
     rows, tried, views = [], [], []
     stop = f"{options.aims} view(s) done"
-    for k in range(1, options.aims + 1):
+    for k in tqdm(range(1, options.aims + 1), desc="monocular views (105 mm)", unit="view", disable=not progress,
+                  file=sys.stderr):
         targets = gap_targets(out, field=field, min_cells=options.min_gap_cells, ring_cells=options.ring_cells,
                               range_margin=options.range_margin, tried=tried)
         if not targets:

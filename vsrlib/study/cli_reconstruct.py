@@ -141,9 +141,8 @@ def write_monocular_fill(world, calibration, reconstruction, out_dir, *, views: 
     from vsrlib.observer.fill import MonocularOptions, fill_by_monocular_focus
     from vsrlib.observer.map.io import save_map
 
-    if progress:
-        print(f"monocular views of the map's holes at 105 mm: {views} ...", file=sys.stderr)
-    fill = fill_by_monocular_focus(world.device, calibration, reconstruction.map, options=MonocularOptions(aims=views))
+    fill = fill_by_monocular_focus(world.device, calibration, reconstruction.map, options=MonocularOptions(aims=views),
+                                   progress=progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_map(fill.map, out / "map.npz")
