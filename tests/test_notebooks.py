@@ -116,7 +116,7 @@ mode = "full_grid"
 fixations = 2
 continuation = "planes"
 after_failure = "retry_registration"
-monocular = 8
+monocular = 2
 
 [[grid]]
 stage = "reconstruct"
@@ -165,7 +165,7 @@ def quick_results(tmp_path_factory, quick_sweep):
     results = tmp_path_factory.mktemp("results")
     assert main(["reproduce", "--quick", "--jobs", "2", "--results", str(results),
                  "-p", "SWEEP_TABLE", str(quick_sweep), "-p", "BUDGET_FIXATIONS", "2",
-                 "-p", "REFERENCE_FIXATIONS", "1"]) == 0
+                 "-p", "REFERENCE_FIXATIONS", "1", "-p", "MONOCULAR_VIEWS", "2"]) == 0
     return results
 
 
@@ -617,8 +617,8 @@ def _check_monocular(m, raw, out):
     """08's monocular section on the quick sweep: two views after the lab's two-fixation loop."""
     import pandas as pd
 
-    rows = raw[(raw["stage"] == "reconstruct") & (raw["monocular"].fillna(0) == 8)]
-    assert len(rows) == 1 and m["monocular_views"] == 8
+    rows = raw[(raw["stage"] == "reconstruct") & (raw["monocular"].fillna(0) == 2)]
+    assert len(rows) == 1 and m["monocular_views"] == 2
     row = rows.iloc[0]
     plain = raw[(raw["stage"] == "reconstruct") & (raw["fixations"] == 2) & (raw["visibility"] != "home")
                 & (raw["after_failure"] == "retry_registration") & (raw["monocular"].fillna(0) == 0)].iloc[0]
