@@ -42,6 +42,8 @@ TOKEN = "vsr-browser-test"
 # the inputs the notebooks read from earlier notebooks, copied with the repository
 INPUTS = ("results/02_focus_search/focus_calibration.json", "results/03_fixation/fixation_record.json")
 RUN_ALL_TIMEOUT_S = 600
+RUN_ALL_RETRY_S = 30      # an idle kernel and no cell run this long after Run All: choose it again
+RUN_ALL_TRIES = 3
 SERVER_LOG: dict = {}   # the running JupyterLab's log file, for the failure messages
 
 pytestmark = pytest.mark.browser
@@ -172,7 +174,9 @@ def page_state(driver) -> str:
     prompts (and the first line of any cell still running), open dialogs, the server log's end."""
     from selenium.webdriver.common.by import By
 
-    lines = [f"kernel status: {_kernel_status(driver)!r}", f"prompts: {_prompts(driver)}"]
+    lines = [f"kernel status: {_kernel_status(driver)!r}", f"current tab: {_current_tab(driver)!r}",
+             f"notebooks in the page: {len(driver.find_elements(By.CSS_SELECTOR, '.jp-NotebookPanel'))}",
+             f"prompts: {_prompts(driver)}"]
     for cell in panel(driver).find_elements(By.CSS_SELECTOR, ".jp-CodeCell"):
         prompt = cell.find_elements(By.CSS_SELECTOR, ".jp-InputArea-prompt")
         if prompt and "*" in prompt[0].get_attribute("textContent"):
@@ -199,6 +203,15 @@ def _kernel_status(driver) -> str:
 
     found = panel(driver).find_elements(By.CSS_SELECTOR, ".jp-Notebook-ExecutionIndicator")
     return found[0].get_attribute("data-status") if found else ""
+
+
+def _current_tab(driver) -> str:
+    """The label of the main area's current tab (the widget JupyterLab's menus act on)."""
+    from selenium.webdriver.common.by import By
+
+    tabs = driver.find_elements(By.CSS_SELECTOR, ".jp-MainAreaWidget-tabBar .lm-TabBar-tab.lm-mod-current, "
+                                                 "#jp-main-dock-panel .lm-TabBar-tab.lm-mod-current")
+    return tabs[0].text.strip() if tabs else ""
 
 
 def _prompts(driver) -> list:
@@ -257,14 +270,23 @@ def open_and_run_all(driver, base: str, name: str) -> None:
     without an error (a screenshot of the page is saved either way)."""
     from selenium.webdriver.common.by import By
 
-    driver.get(f"{base}/lab/tree/{name}.ipynb?token={TOKEN}")
+    # each notebook in a workspace of its own: JupyterLab reopens a workspace's notebooks when a page
+    # loads, and in a shared one the earlier test's notebook came back beside this one; under load it
+    # could end up the current widget, and Run All (which acts on the current widget) ran it instead
+    # of this one (seen here: this notebook's kernel idle, its cells never run)
+    driver.get(f"{base}/lab/workspaces/{name}/tree/{name}.ipynb?token={TOKEN}")
     _wait(lambda: _accept_kernel_dialog(driver) or _kernel_status(driver) == "idle", 180, f"the kernel of {name}",
           driver, name)
+    _wait(lambda: _current_tab(driver) == f"{name}.ipynb", 60, f"{name} to be the current tab", driver, name)
     choose(driver, "Run", "Run All Cells", name)
-    asked = {"kernel": False}
+    asked = {"kernel": False, "at": time.monotonic(), "runs": 1}
 
     def executed(prompt):
         return prompt.startswith("[") and prompt[1:-2].strip().isdigit()
+
+    def run_all_again():
+        asked.update(kernel=False, at=time.monotonic(), runs=asked["runs"] + 1)
+        choose(driver, "Run", "Run All Cells", name)
 
     def finished():
         # the kernel dialog can also come after Run All was chosen (seen under load): then no cell
@@ -276,9 +298,12 @@ def open_and_run_all(driver, base: str, name: str) -> None:
         prompts = _prompts(driver)
         if not prompts or any("*" in p for p in prompts) or _kernel_status(driver) != "idle":
             return False
-        if asked["kernel"] and not any(map(executed, prompts)):
-            asked["kernel"] = False
-            choose(driver, "Run", "Run All Cells", name)
+        if not any(map(executed, prompts)):
+            # nothing ran: after the kernel dialog, or when Run All came before the page's kernel
+            # connection took requests (seen on CI under load: the kernel idle, every cell "[ ]",
+            # for ten minutes); a person runs all again, and so does the test, up to RUN_ALL_TRIES
+            if asked["kernel"] or (time.monotonic() - asked["at"] > RUN_ALL_RETRY_S and asked["runs"] < RUN_ALL_TRIES):
+                run_all_again()
             return False
         # every cell ran, or the run stopped at a cell that raised (JupyterLab runs no further)
         return all(map(executed, prompts)) or (any(map(executed, prompts)) and error_outputs(driver))

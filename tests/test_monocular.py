@@ -140,7 +140,7 @@ def test_a_long_view_beside_a_pole_keeps_accurate_depths_and_nothing_home_cannot
     assert objects == {"rear_wall", "pole_4"}
     kept = np.isfinite(view.P_left).all(axis=2) & (view.confidence > 0)
     rel = (view.P_left[..., 2] - truth["depth"]) / truth["depth"]
-    # measured: 90 748 pixels kept, all within 0.15 % of the true depth
+    # measured: 90 760 pixels kept, all within 0.15 % of the true depth
     assert kept.sum() > 60000 and np.abs(rel[kept]).max() < 0.005
     assert np.all(view.sigma_m[kept] > 0) and np.all(np.isnan(view.sigma_m[~kept]))
 
@@ -157,7 +157,7 @@ def test_a_long_view_beside_a_pole_keeps_accurate_depths_and_nothing_home_cannot
     rows, cols = np.nonzero(dropped)
     P = pixel_directions(ZOOM_MAX_M, rows, cols) * before[rows, cols][:, None]
     assert view.pixels_hidden == dropped.sum() > 50000
-    assert np.mean(~home_sees(P)) > 0.3                 # measured 0.38: conservative, but it drops the hidden
+    assert np.mean(~home_sees(P)) > 0.5                 # measured 0.62: conservative, but it drops the hidden
 
 
 def test_a_view_the_head_cannot_aim_or_focus_moves_nothing(calibration, lab_world):
@@ -186,10 +186,10 @@ def test_a_fill_adds_accurate_cells_to_the_loops_map_and_says_what_it_cost(calib
     assert fill.cells_new == int(fill.map.mapped.sum() - before.mapped.sum())
     field = tuple(run.parameters["field_rad"])
     added = added_cell_errors(before, fill.map, world.truth, field=field)
-    # measured (quick calibration): 2 views, about 80 frames, some 1 600 cells, all within 1 %
-    assert added["cells"] > 500 and added["within_1pct"] >= 0.95 and added["gross_fraction"] <= 0.02
+    # measured (quick calibration): 2 views, 86 frames, 1 673 cells, all within 1 %, coverage +1.39 points
+    assert added["cells"] > 800 and added["within_1pct"] >= 0.98 and added["gross_fraction"] <= 0.01
     m = fill_metrics(world, before, fill, field=field)
-    assert m["coverage_gain"] > 0.004 and m["frames_per_coverage_point"] == pytest.approx(
+    assert m["coverage_gain"] > 0.007 and m["frames_per_coverage_point"] == pytest.approx(
         m["frames"] / (100 * m["coverage_gain"]))
     assert set(fill.map.cue_grid()[fill.map.mapped & ~before.mapped].ravel()) == {1}   # cue 'focus'
 
