@@ -162,10 +162,11 @@ class FocusCalibration:
         n = self.motor.step_for_distance(d, self.zoom_m)
         return float(n) if np.ndim(n) == 0 else n
 
-    def metres_per_step(self, step) -> float:
-        """|du/dstep| (m per step) at ``step``: depth resolution of one focus step."""
-        s = float(step)
-        return float(abs(self.distance(s + 0.5) - self.distance(s - 0.5)))
+    def metres_per_step(self, step):
+        """|du/dstep| (m per step) at ``step`` (float or array_like): depth resolution of one focus step."""
+        s = np.asarray(step, float)
+        d = np.abs(np.asarray(self.distance(s + 0.5)) - np.asarray(self.distance(s - 0.5)))
+        return float(d) if d.ndim == 0 else d
 
     # ------------------------------------------------------------ the residuals
     @property

@@ -300,9 +300,8 @@ def _range_sigma(cal: FocusCalibration, depth: np.ndarray, steps: np.ndarray) ->
     """(H, W) m: the peak's step quantisation (one sweep spacing over sqrt 12) through the metres per step."""
     spacing = float(np.median(np.diff(steps))) if steps.size > 1 else 1.0
     known = np.isfinite(depth)
-    step = np.asarray(cal.step_for(np.where(known, depth, float(cal.distance(steps[-1])))), float)
-    metres_per_step = np.abs(np.asarray(cal.distance(step + 0.5)) - np.asarray(cal.distance(step - 0.5)))
-    return np.where(known, metres_per_step * spacing / math.sqrt(12.0), np.nan)
+    step = cal.step_for(np.where(known, depth, float(cal.distance(steps[-1]))))
+    return np.where(known, cal.metres_per_step(step) * spacing / math.sqrt(12.0), np.nan)
 
 
 def monocular_view(device, calibration: LensCalibration, target_home, *, range_m, grid=MONOCULAR_GRID,

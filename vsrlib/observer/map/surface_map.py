@@ -83,7 +83,7 @@ from scipy.sparse.csgraph import connected_components
 
 from vsrlib.common import head as _head
 from vsrlib.common.validate import check_number
-from vsrlib.observer.map.field import angles_from_points, check_angle_range
+from vsrlib.observer.map.field import angles_from_points, check_angle_range, check_field
 from vsrlib.observer.map.patch import CUES, SurfacePatch
 
 __all__ = ["DEFAULT_RESOLUTION_RAD", "CELL_ARRAYS", "FUSIONS", "AGREEMENT_SIGMAS", "MergeReport", "MapPoints",
@@ -519,6 +519,12 @@ class SurfaceMap:
         return empty, agree, replace, reject
 
     # ---- queries
+    def field_mask(self, field) -> np.ndarray:
+        """(n_el, n_az) bool: the cells whose centres lie inside ``field`` (az_min, az_max, el_min, el_max), rad."""
+        az0, az1, el0, el1 = check_field(field)
+        el, az = self.elevations, self.azimuths
+        return ((el >= el0) & (el <= el1))[:, None] & ((az >= az0) & (az <= az1))[None, :]
+
     def is_mapped(self, azimuth, elevation) -> np.ndarray:
         """Whether directions (rad, broadcast) hold an estimate; False outside the grid."""
         rows, cols, inside = self.cell_index(azimuth, elevation)

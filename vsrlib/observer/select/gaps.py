@@ -65,12 +65,6 @@ class GapTarget:
         return directions_from_angles(self.azimuth, self.elevation) * float(np.mean(self.range_m))
 
 
-def _field_mask(surface_map: SurfaceMap, field) -> np.ndarray:
-    az0, az1, el0, el1 = field
-    az, el = surface_map.azimuths, surface_map.elevations
-    return ((el >= el0) & (el <= el1))[:, None] & ((az >= az0) & (az <= az1))[None, :]
-
-
 def _near(tried, azimuth: float, elevation: float, radius: float) -> bool:
     return any(math.hypot(azimuth - a, elevation - e) < radius for a, e in tried)
 
@@ -116,7 +110,7 @@ def gap_targets(surface_map: SurfaceMap, *, field=FIELD_OF_INTEREST_RAD, tile_ra
     mapped = surface_map.mapped
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * ring + 1, 2 * ring + 1))
     near_mapped = cv2.dilate(mapped.astype(np.uint8), kernel).astype(bool)
-    gap = ~mapped & near_mapped & _field_mask(surface_map, field)
+    gap = ~mapped & near_mapped & surface_map.field_mask(field)
     ranges = surface_map.range_grid()
     side = max(int(round(tile_rad / surface_map.resolution)), 1)
     targets = []

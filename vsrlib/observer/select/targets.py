@@ -331,10 +331,7 @@ def unmapped_view_fraction(surface_map: SurfaceMap, azimuth, elevation, *, half_
     az = np.atleast_1d(np.asarray(azimuth, float))
     el = np.atleast_1d(np.asarray(elevation, float))
     grid_az, grid_el = surface_map.azimuths, surface_map.elevations
-    in_field = np.ones(surface_map.shape, bool)
-    if field is not None:
-        b = check_field(field)
-        in_field = (((grid_el >= b[2]) & (grid_el <= b[3]))[:, None] & ((grid_az >= b[0]) & (grid_az <= b[1]))[None])
+    in_field = np.ones(surface_map.shape, bool) if field is None else surface_map.field_mask(field)
     unmapped = in_field & ~surface_map.mapped
     if exclude is not None:
         exclude = np.asarray(exclude, bool)
