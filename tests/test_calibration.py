@@ -166,3 +166,43 @@ def test_focus_calibration_validates_fields():
         FocusCalibration(zoom_m=0.105, offset_m=0.0, gain_m_per_step=1e-5, distances_m=(2.0,), steps=())
     with pytest.raises(ValueError, match="must exceed the focal length"):
         FocusCalibration.from_motor(NOMINAL_FOCUS_MOTOR, 0.105).step_for(0.05)
+
+
+# ------------------------------------------------------- a zoom between calibrated ones
+@pytest.fixture(scope="module")
+def two_zoom_calibration():
+    from vsrlib.evaluate.fixation import calibrate_for_fixation
+
+    return calibrate_for_fixation(seed=0, quick=True)
+
+
+def test_with_zoom_models_a_zoom_between_two_calibrated_ones(two_zoom_calibration):
+    lens = two_zoom_calibration.with_zoom(0.035)
+    assert lens is not two_zoom_calibration and 0.035 not in two_zoom_calibration.zooms_m
+    assert lens.zooms_m == pytest.approx([0.105, 0.035, 0.0175])
+    assert two_zoom_calibration.with_zoom(0.105) is two_zoom_calibration      # calibrated: unchanged
+    cal = lens.at(0.035)
+    assert cal.distances_m == () and cal.rms_residual_m >= two_zoom_calibration.at(0.105).rms_residual_m
+    # against the hidden motor: as good as the calibrated zooms at their own distances
+    world = calibration_rig(2.5)
+    errors = calibration_errors(lens, world, [1.5, 2.0, 2.6, 3.3, 4.5])
+    assert errors[35.0]["max_abs_rel_error"] < 2 * max(errors[105.0]["max_abs_rel_error"],
+                                                       errors[17.5]["max_abs_rel_error"])
+    assert errors[35.0]["max_abs_rel_error"] < 5e-4      # measured 1.0e-4 (105 mm: 1.7e-5, 17.5 mm: 1.2e-4)
+    # and a focus search at 35 mm through it ranges a distance it never saw
+    world = calibration_rig(2.2, seed=8, texture_seed=77, state=command(HeadState(), zoom=0.035, f_number=1.4))
+    result = search_focus(world.device, "left", lens)
+    assert result.found and abs(result.depth_m - 2.2) / 2.2 < 2e-3   # measured 4e-5; 5e-4 at 3.5 m
+
+
+def test_with_zoom_refuses_what_the_calibrations_do_not_support():
+    one = LensCalibration.nominal((0.105,))
+    with pytest.raises(CalibrationError, match=r"zoom 35.00 mm is not between two calibrated zooms "
+                                               r"\(calibrated: 105.00 mm\)"):
+        one.with_zoom(0.035)
+    apart = LensCalibration.from_calibrations([FocusCalibration.from_motor(NOMINAL_FOCUS_MOTOR, 0.105),
+                                               FocusCalibration.from_motor(MADE_UP, 0.0175)])
+    with pytest.raises(CalibrationError, match=r"disagree on the focus gain by .* %.*calibrate 35.00 mm"):
+        apart.with_zoom(0.035)
+    with pytest.raises(ValueError, match="outside the lens range"):
+        one.with_zoom(0.2)

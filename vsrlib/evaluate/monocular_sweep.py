@@ -1,4 +1,4 @@
-"""The sweep's ``monocular`` rows: what views of the map's holes by focus at 105 mm bought, per scene.
+"""The sweep's ``monocular`` rows: what views of the map's holes by focus bought, per scene and zoom.
 
 Each row with ``monocular = N`` ran the loop, then N views
 (:func:`vsrlib.observer.fill.fill_by_monocular_focus`) and was scored by ground truth twice:
@@ -36,8 +36,8 @@ range; errors over the mapped share of the field)."""
 
 def monocular_rows(table: pd.DataFrame, *, views: int, fixations: int = 12, mode: str = "full_grid",
                    continuation: str = "planes", after_failure: str = "retry_registration", noise_sigma: float = 1.0,
-                   quick: bool | None = False) -> pd.DataFrame:
-    """One row per scene and seed of the runs with ``monocular = views``.
+                   quick: bool | None = False, zoom_mm: float = 105.0) -> pd.DataFrame:
+    """One row per scene and seed of the runs with ``monocular = views`` at ``monocular_zoom = zoom_mm``.
 
     Returns
     -------
@@ -48,7 +48,8 @@ def monocular_rows(table: pd.DataFrame, *, views: int, fixations: int = 12, mode
     if isinstance(views, bool) or not isinstance(views, (int, np.integer)) or views < 1:
         raise ValueError(f"views must be a number of views >= 1, got {views!r}")
     rows = select_rows(tidy_table(table), stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
-                       continuation=continuation, after_failure=after_failure, monocular=views)
+                       continuation=continuation, after_failure=after_failure, monocular=views,
+                       monocular_zoom=float(zoom_mm))
     rows = rows[rows["fixations"] == fixations]
     out = pd.DataFrame({"scene": rows["scene_name"], "seed": rows["seed"].astype(int)})
     for name, column in MONOCULAR_COLUMNS.items():

@@ -1,13 +1,22 @@
-"""After the fixations: monocular focus at 105 mm on the holes the map still has (issue 14, item 2).
+"""After the fixations: monocular focus on the holes the map still has (issue 14, item 2).
 
 Stereo cannot measure what only one camera sees (the strips beside every occluding
 edge), nor a textured surface where no match was reliable; focus needs one camera. So,
 with the loop's fixations done, the head aims its left camera at the largest hole of
-the map beside known surfaces (:func:`vsrlib.observer.select.gaps.gap_targets`), zooms to
-105 mm, sweeps focus over the ranges round the hole, and merges the kept points
+the map beside known surfaces (:func:`vsrlib.observer.select.gaps.gap_targets`, tiles of
+the view's size), zooms in (105 mm by default, ``MonocularOptions.zoom_m``), sweeps focus
+over the ranges round the hole, and merges the kept points
 (:func:`vsrlib.observer.estimate.monocular.monocular_view`) into the cells the map does
 not hold yet, as cue 'focus'. It repeats for at most ``aims`` views, and says what each
 cost (frames) and gained (cells).
+
+The zoom trades depth precision for area: the blur a focus step makes grows as f**2 (the
+motor's steps are scaled so that one step is about the same change of in-focus distance at
+every zoom), so at 35 mm a window's criterion peak is nine times as wide in depth as at
+105 mm, while the view is three times as wide. Measured on the calibration card, a focus
+search at 35 mm ranges 2.2 m within 0.004 % and 3.5 m within 0.07 % (``tests/test_calibration.py``):
+far inside the 1 % the map's coverage counts, and each view sees nine times the area in
+fewer frames (the sweep's steps are as far apart as the wider peak allows).
 
 References
 ----------
@@ -27,15 +36,16 @@ from dataclasses import field as dataclass_field
 import numpy as np
 import pandas as pd
 
-from vsrlib.common.head import ZOOM_MIN_M, MotorLimitError, camera2home
+from vsrlib.common.head import F_NUMBER_MAX, F_NUMBER_MIN, ZOOM_MAX_M, ZOOM_MIN_M, MotorLimitError, camera2home
 from vsrlib.common.transforms import transform_points
 from vsrlib.common.validate import check_grid_shape, check_number
 from vsrlib.observer.cues.calibration import LensCalibration
-from vsrlib.observer.estimate.monocular import MONOCULAR_GRID, FocusRangeError, MonocularView, monocular_view
+from vsrlib.observer.estimate.monocular import (MONOCULAR_F_NUMBER, MONOCULAR_GRID, FocusRangeError, MonocularView,
+                                                 monocular_view)
 from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, angles_from_points, check_field
 from vsrlib.observer.map.patch import patch_from_camera_points
 from vsrlib.observer.map.surface_map import SurfaceMap
-from vsrlib.observer.select.gaps import gap_targets
+from vsrlib.observer.select.gaps import gap_targets, view_width_rad
 
 __all__ = ["MonocularOptions", "MonocularFill", "fill_by_monocular_focus", "FILL_COLUMNS"]
 
@@ -51,7 +61,16 @@ class MonocularOptions:
     Attributes
     ----------
     aims : int
-        Most views at 105 mm (each one sweep of the left focus).
+        Most views (each one sweep of the left focus).
+    zoom_m : float, m
+        Focal length of the views (default 105 mm, the longest: the finest depth). A
+        shorter one sees more per view (the view's width scales as 1 / f) at a coarser
+        depth (the blur per focus step scales as f**2): at 35 mm a view is three times
+        as wide, nine times the area, for a criterion peak nine times as wide in depth;
+        an uncalibrated zoom is modelled from the two calibrated ones
+        (:meth:`vsrlib.observer.cues.calibration.LensCalibration.with_zoom`).
+    f_number : float
+        Aperture of the views' sweeps.
     grid : (int, int)
         Focus windows tiling each view.
     max_frames : int
@@ -63,6 +82,8 @@ class MonocularOptions:
     """
 
     aims: int = 8
+    zoom_m: float = ZOOM_MAX_M
+    f_number: float = MONOCULAR_F_NUMBER
     grid: tuple = MONOCULAR_GRID
     max_frames: int = 32
     agreement: float = 0.03
@@ -72,6 +93,8 @@ class MonocularOptions:
 
     def __post_init__(self):
         check_number("aims", self.aims, lo=0, hi=1000, integer=True)
+        check_number("zoom_m", self.zoom_m, lo=ZOOM_MIN_M, hi=ZOOM_MAX_M)
+        check_number("f_number", self.f_number, lo=F_NUMBER_MIN, hi=F_NUMBER_MAX)
         object.__setattr__(self, "grid", check_grid_shape("grid", self.grid))
         check_number("max_frames", self.max_frames, lo=3, hi=1000, integer=True)
         check_number("agreement", self.agreement, lo=0.0, hi=0.5, lo_open=True)
@@ -150,13 +173,14 @@ def _checked(options, surface_map, field):
 def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: SurfaceMap, *,
                             options: MonocularOptions | None = None, field=FIELD_OF_INTEREST_RAD,
                             keep_views: bool = False, progress: bool = False) -> MonocularFill:
-    """Range the map's holes by monocular focus at 105 mm, at most ``options.aims`` views.
+    """Range the map's holes by monocular focus, at most ``options.aims`` views.
 
     Parameters
     ----------
     device : HeadDevice
     calibration : LensCalibration
-        Covering 105 mm.
+        Covering ``options.zoom_m``, or two zooms either side of it
+        (:meth:`~vsrlib.observer.cues.calibration.LensCalibration.with_zoom`).
     surface_map : SurfaceMap
         The loop's final map (copied, not changed).
     options : MonocularOptions, optional
@@ -173,16 +197,18 @@ def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: S
         The head is back at 17.5 mm. (References: the module's.)
     """
     options, field = _checked(options, surface_map, field)
+    calibration = calibration.with_zoom(options.zoom_m)
+    tile_rad = 0.8 * view_width_rad(options.zoom_m)  # a tile's cells inside the view round its target
     out = surface_map.copy()
     first_fixation = int(max(out.fixation_grid().max(), 0)) + 1
     from tqdm import tqdm
 
     rows, tried, views = [], [], []
     stop = f"{options.aims} view(s) done"
-    for k in tqdm(range(1, options.aims + 1), desc="monocular views (105 mm)", unit="view", disable=not progress,
+    for k in tqdm(range(1, options.aims + 1), desc=f"monocular views ({options.zoom_m * 1e3:g} mm)", unit="view", disable=not progress,
                   file=sys.stderr):
         targets = gap_targets(out, field=field, min_cells=options.min_gap_cells, ring_cells=options.ring_cells,
-                              range_margin=options.range_margin, tried=tried)
+                              range_margin=options.range_margin, tried=tried, tile_rad=tile_rad)
         if not targets:
             stop = "no hole of the map left beside known surfaces"
             break
@@ -190,7 +216,8 @@ def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: S
         tried.append((target.azimuth, target.elevation))
         try:
             view = monocular_view(device, calibration, target.point_home, range_m=target.range_m, grid=options.grid,
-                                  max_frames=options.max_frames, agreement=options.agreement)
+                                  max_frames=options.max_frames, agreement=options.agreement, zoom_m=options.zoom_m,
+                                  f_number=options.f_number)
         except (MotorLimitError, FocusRangeError) as e:   # out of the head's reach: the next hole
             rows.append(_row(k, target, f"not measured: {e}", t0, frames=device.frames_grabbed - frames0))
             continue

@@ -35,7 +35,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from vsrlib.common.head import ZOOM_MAX_M, ZOOM_MIN_M
 from vsrlib.evaluate.reconstruction import evaluate_reconstruction, reconstruction_metrics
+from vsrlib.observer.fill import MonocularOptions
 from vsrlib.observer.loop import FAILED_CAUSES
 from vsrlib.observer.map.surface_map import FUSIONS
 
@@ -130,19 +132,21 @@ def write_reconstruction(world, reconstruction, out_dir, *, extra_metrics: dict 
     return metrics
 
 
-def write_monocular_fill(world, calibration, reconstruction, out_dir, *, views: int, progress: bool = False) -> dict:
+def write_monocular_fill(world, calibration, reconstruction, out_dir, *, views: int, zoom_mm: float | None = None,
+                         progress: bool = False) -> dict:
     """Fill the reconstruction's final map by monocular views and write the result into ``out_dir``.
 
+    ``views`` views at ``zoom_mm`` (mm; default :class:`vsrlib.observer.fill.MonocularOptions`'s);
     ``map.npz`` (the filled map), ``fill_log.csv`` (one row per view); returns the fill's
     figures against truth (:func:`vsrlib.evaluate.monocular.fill_metrics`).
     """
     from vsrlib.common.files import atomic_write_bytes
     from vsrlib.evaluate.monocular import fill_metrics
-    from vsrlib.observer.fill import MonocularOptions, fill_by_monocular_focus
+    from vsrlib.observer.fill import fill_by_monocular_focus
     from vsrlib.observer.map.io import save_map
 
-    fill = fill_by_monocular_focus(world.device, calibration, reconstruction.map, options=MonocularOptions(aims=views),
-                                   progress=progress)
+    options = MonocularOptions(aims=views) if zoom_mm is None else MonocularOptions(aims=views, zoom_m=zoom_mm / 1e3)
+    fill = fill_by_monocular_focus(world.device, calibration, reconstruction.map, options=options, progress=progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_map(fill.map, out / "map.npz")
@@ -171,6 +175,18 @@ def _at_least(minimum, cast):
 _positive_int = _at_least(1, int)
 _non_negative_int = _at_least(0, int)
 _weight = _at_least(0, float)
+
+
+def _focal_length_mm(text: str) -> float:
+    """An argparse type: a focal length of the zoom lens in mm (17.5..105)."""
+    lo, hi = ZOOM_MIN_M * 1e3, ZOOM_MAX_M * 1e3
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"must be a focal length in mm, {lo:g}..{hi:g}, got {text!r}")
+    return value
 
 
 def _step_deg(text: str) -> float:
@@ -216,9 +232,12 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                         "stereo on surfaces too thin for the 10 x 10 grid, so that they are seen to hide "
                         "(an extension; the sweep's visibility = home)")
     p.add_argument("--monocular", type=_at_least(0, int), default=0, metavar="VIEWS",
-                   help="after the fixations, this many views of the map's holes by monocular focus at 105 mm "
+                   help="after the fixations, this many views of the map's holes by monocular focus "
                         "(an extension; the sweep's monocular): the filled map goes to OUT/monocular/, what the "
                         "views cost and added to metrics.json's 'monocular' (default 0: none)")
+    p.add_argument("--monocular-zoom", type=_focal_length_mm, default=MonocularOptions().zoom_m * 1e3, metavar="MM",
+                   help="the focal length of those views, mm, 17.5..105 (default %(default)g; the sweep's "
+                        "monocular_zoom)")
     p.add_argument("--retry-after-failure", nargs="?", const="any", default=None, choices=FAILED_CAUSES,
                    metavar="CAUSES",
                    help="a fixation that fails leaves only the directions it tried, not their whole "
@@ -401,7 +420,7 @@ def run(args) -> int:
                  "calibration_source": calibration_source}
         if args.monocular and rec.map is not None:
             extra["monocular"] = write_monocular_fill(world, calibration, rec, tmp / "monocular", views=args.monocular,
-                                                      progress=not args.no_progress)
+                                                      zoom_mm=args.monocular_zoom, progress=not args.no_progress)
         metrics = write_reconstruction(world, rec, tmp, scene=scene, pyvista=not args.quick, extra_metrics=extra)
         _move_into_place(tmp, out)
     except BaseException:

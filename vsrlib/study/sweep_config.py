@@ -26,7 +26,8 @@ product of its lists::
                                            # ("retry_registration": not, when only its registration failed)
     scan = ["paper", "full"]               # ablation: the scan the single cues revisit (paper mode, the full mode)
     visibility = ["none", "home"]          # the map's points as merged, or only those home sees (fine focus lattice)
-    monocular = [0, 8]                     # after the fixations, views of the map's holes by focus at 105 mm
+    monocular = [0, 8]                     # after the fixations, views of the map's holes by focus
+    monocular_zoom = [105.0, 35.0]         # the views' focal length, mm (17.5..105)
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -51,6 +52,7 @@ from pathlib import Path
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
            "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "VISIBILITIES", "MONOCULAR_MAX",
+           "MONOCULAR_ZOOM_DEFAULT_MM",
            "SweepConfigError", "SweepConfig",
            "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
@@ -58,7 +60,7 @@ STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation", "fusion", "continuation", "after_failure", "scan", "visibility", "monocular")
+                     "estimation", "fusion", "continuation", "after_failure", "scan", "visibility", "monocular", "monocular_zoom")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -102,19 +104,25 @@ MONOCULAR_MAX = 64
 monocular focus at 105 mm (:func:`vsrlib.observer.fill.fill_by_monocular_focus`); 0, the default,
 none (the loop of every row before)."""
 
+MONOCULAR_ZOOM_DEFAULT_MM = 105.0
+"""The views' focal length (mm) of a row that does not name ``monocular_zoom``: the rows made
+before it existed ran their views at 105 mm, the longest."""
+MONOCULAR_ZOOM_RANGE_MM = (17.5, 105.0)
+
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {
     "focus": dict(_COMMON),
     "fixation": {**_COMMON, "scene": "scenes/lab.toml"},
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
                     "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0},
+                    "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0,
+                    "monocular_zoom": MONOCULAR_ZOOM_DEFAULT_MM},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6, "scan": "paper"},
 }
 """Each stage's parameters and their defaults."""
 
 LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure", "scan",
-                    "visibility", "monocular")
+                    "visibility", "monocular", "monocular_zoom")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -230,6 +238,11 @@ def _check_value(name: str, value, where: str):
         _fail(where, f"visibility must be one of {list(VISIBILITIES)}, got {value!r}")
     if name == "monocular" and not (integer and 0 <= value <= MONOCULAR_MAX):
         _fail(where, f"monocular must be a number of views, an integer in 0..{MONOCULAR_MAX}, got {value!r}")
+    if name == "monocular_zoom":
+        lo, hi = MONOCULAR_ZOOM_RANGE_MM
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
+            _fail(where, f"monocular_zoom must be a focal length in mm, {lo:g}..{hi:g}, got {value!r}")
+        return float(value)
     if name == "scene" and not isinstance(value, str):
         _fail(where, f"scene must be a path (a string), got {value!r}")
     return value

@@ -27,8 +27,9 @@ so a row's names are the notebook's ``metrics.json`` names:
   parameter ``none`` (every point the merge filter keeps) or ``home`` (only those the home
   origin sees, with the fine focus lattice as one more hypothesis:
   :func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`); its ``monocular`` parameter
-  the views of the map's holes by focus at 105 mm after the fixations (0: none;
-  :func:`vsrlib.observer.fill.fill_by_monocular_focus`, 2 at most in a quick task), the row's
+  the views of the map's holes by focus after the fixations (0: none;
+  :func:`vsrlib.observer.fill.fill_by_monocular_focus`, 2 at most in a quick task), at the focal
+  length ``monocular_zoom`` (mm; 105, the longest, unless the row says otherwise), the row's
   map figures then those of the filled map and ``monocular.*`` what the views cost and added
   (:func:`vsrlib.evaluate.monocular.filled_reconstruction_metrics`).
 * ``ablation`` (notebook 07): every single cue beside the integrated maps, and the abstract's
@@ -159,7 +160,7 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     from vsrlib.observer.select.targets import TargetWeights
     from vsrlib.evaluate.monocular import filled_reconstruction_metrics
     from vsrlib.observer.fill import MonocularOptions, fill_by_monocular_focus
-    from vsrlib.study.sweep_config import MONOCULAR_MAX, TARGET_CRITERIA
+    from vsrlib.study.sweep_config import MONOCULAR_MAX, MONOCULAR_ZOOM_DEFAULT_MM, TARGET_CRITERIA
 
     _, world, calibration = _world(task, payload)
     fixations = 2 if task["quick"] else task["fixations"]
@@ -183,7 +184,9 @@ def _reconstruct(task: dict, payload: dict) -> dict:
                       progress=False)
     views = min(task.get("monocular") or 0, 2 if task["quick"] else MONOCULAR_MAX)
     if views and run.map is not None:
-        fill = fill_by_monocular_focus(world.device, calibration, run.map, options=MonocularOptions(aims=views))
+        zoom_mm = task.get("monocular_zoom") or MONOCULAR_ZOOM_DEFAULT_MM
+        fill = fill_by_monocular_focus(world.device, calibration, run.map,
+                                       options=MonocularOptions(aims=views, zoom_m=float(zoom_mm) / 1e3))
         metrics = filled_reconstruction_metrics(world, run, fill)
     else:
         metrics = reconstruction_metrics(world, run)

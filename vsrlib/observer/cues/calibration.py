@@ -340,6 +340,56 @@ class LensCalibration:
                                    f"(calibrated zooms: {have}); calibrate that zoom first")
         return self.by_zoom[key]
 
+    def with_zoom(self, zoom_m, *, max_gain_difference: float = 0.01) -> "LensCalibration":
+        """This calibration, also holding a model at ``zoom_m`` interpolated between calibrated zooms.
+
+        The model's form refers offset and gain to f_ref (module doc), so the fits at
+        two zooms estimate the same two motor parameters; at a zoom between them the
+        observer takes them interpolated linearly in focal length. It does so only when
+        the bracketing fits agree on the gain within ``max_gain_difference`` (relative),
+        the evidence that the form holds on this lens; the result carries no calibration
+        pairs and the larger of the two rms residuals.
+
+        Parameters
+        ----------
+        zoom_m : float, m
+            Focal length wanted; returned unchanged if it is calibrated.
+        max_gain_difference : float
+            Largest relative gain difference of the bracketing fits (default 1 %).
+
+        Returns
+        -------
+        LensCalibration
+            A new object (this one is not changed).
+
+        Raises
+        ------
+        CalibrationError
+            ``zoom_m`` outside the calibrated zooms, or their gains disagree.
+        """
+        key = zoom_key(zoom_m)
+        if key in self.by_zoom:
+            return self
+        below = [c for c in self.by_zoom.values() if c.zoom_steps < key]
+        above = [c for c in self.by_zoom.values() if c.zoom_steps > key]
+        have = ", ".join(f"{z * 1e3:.2f} mm" for z in self.zooms_m) or "none"
+        if not below or not above:
+            raise CalibrationError(f"zoom {key * ZOOM_STEP_M * 1e3:.2f} mm is not between two calibrated zooms "
+                                   f"(calibrated: {have}); calibrate that zoom first")
+        a, b = max(below, key=lambda c: c.zoom_m), min(above, key=lambda c: c.zoom_m)
+        difference = abs(a.gain_m_per_step - b.gain_m_per_step) / max(a.gain_m_per_step, b.gain_m_per_step)
+        if difference > max_gain_difference:
+            raise CalibrationError(f"the fits at {a.zoom_m * 1e3:.2f} and {b.zoom_m * 1e3:.2f} mm disagree on the "
+                                   f"focus gain by {100 * difference:.2f} % (> {100 * max_gain_difference:g} %): "
+                                   f"the model does not carry over; calibrate {zoom_m * 1e3:.2f} mm")
+        t = (key * ZOOM_STEP_M - a.zoom_m) / (b.zoom_m - a.zoom_m)
+        cal = FocusCalibration(zoom_m=key * ZOOM_STEP_M, offset_m=(1 - t) * a.offset_m + t * b.offset_m,
+                               gain_m_per_step=(1 - t) * a.gain_m_per_step + t * b.gain_m_per_step,
+                               rms_residual_m=max(a.rms_residual_m, b.rms_residual_m),
+                               reference_focal_length_m=a.reference_focal_length_m, f_number=a.f_number,
+                               criterion=a.criterion, window=a.window)
+        return LensCalibration({**self.by_zoom, key: cal}, side=self.side)
+
     def as_dict(self) -> dict:
         return {"format": CALIBRATION_FORMAT, "version": CALIBRATION_VERSION, "side": self.side,
                 "calibrations": [self.by_zoom[k].as_dict() for k in sorted(self.by_zoom)]}

@@ -34,9 +34,15 @@ from vsrlib.common.validate import check_number
 from vsrlib.observer.map.field import FIELD_OF_INTEREST_RAD, check_field, directions_from_angles
 from vsrlib.observer.map.surface_map import SurfaceMap
 
-__all__ = ["GapTarget", "gap_targets", "LONG_VIEW_RAD"]
+__all__ = ["GapTarget", "gap_targets", "view_width_rad", "LONG_VIEW_RAD"]
 
-LONG_VIEW_RAD = 2.0 * math.atan(SENSOR_PX / 2.0 / focal_length_px(ZOOM_MAX_M))
+
+def view_width_rad(zoom_m: float) -> float:
+    """Width (rad) of the square view at focal length ``zoom_m`` (m): 3.6 deg at 105 mm, 10.7 at 35."""
+    return 2.0 * math.atan(SENSOR_PX / 2.0 / focal_length_px(zoom_m))
+
+
+LONG_VIEW_RAD = view_width_rad(ZOOM_MAX_M)
 """Width of the view at 105 mm (rad), about 3.6 deg."""
 
 
