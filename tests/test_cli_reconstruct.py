@@ -12,7 +12,7 @@ from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--retry-after-failure",
-           "--step-deg", "--quick", "--no-progress", "--home-visibility", "--monocular")
+           "--step-deg", "--quick", "--no-progress", "--home-visibility", "--monocular", "--monocular-zoom")
 
 
 def test_help_documents_every_option(capsys):
@@ -44,6 +44,7 @@ def test_subcommand_plugs_into_a_parent_parser(capsys):
     (["--step-deg", "45"], "0 < step <= 20"),
     (["--seed", "-3"], "must be an integer >= 0"),
     (["--monocular", "-1"], "must be an integer >= 0"),
+    (["--monocular-zoom", "10"], "must be a focal length in mm, 17.5..105, got '10'"),
 ])
 def test_bad_option_values_exit_2(tmp_path, capsys, argv, message):
     out = tmp_path / "out"
@@ -100,20 +101,20 @@ def test_one_fixation_run_writes_everything(tmp_path, capsys):
 
 
 def test_monocular_views_fill_the_map_and_say_what_they_added(tmp_path, capsys):
-    """--monocular 1: the loop's products as without it, and the filled map in monocular/."""
+    """--monocular 1 --monocular-zoom 35: the loop's products as without it, and the filled map in monocular/."""
     out = tmp_path / "run"
     assert cli.main(["--fixations", "1", "--mode", "full_grid", "--out", str(out), "--quick", "--no-progress",
-                     "--monocular", "1"]) == 0
+                     "--monocular", "1", "--monocular-zoom", "35"]) == 0
     assert {"map.npz", "fill_log.csv"} <= {p.name for p in (out / "monocular").iterdir()}
     m = json.loads((out / "metrics.json").read_text())
     mono = m["monocular"]
     loop_map, filled = load_map(out / "surface_map.npz"), load_map(out / "monocular" / "map.npz")
     assert loop_map.n_mapped == m["map_cells"] and filled.n_mapped == m["map_cells"] + mono["cells_new"]
     assert mono["views"] == 1 and mono["frames"] > 0 and mono["coverage_before"] == pytest.approx(m["coverage"])
-    # against truth: what the view added is accurate (measured on the lab, seed 0: all within 1 %)
+    # against truth: what the view added is accurate (measured on the lab, seed 0, at 105 mm: all within 1 %)
     assert mono["added"]["cells"] > 100 and mono["added"]["within_1pct"] >= 0.95
     assert mono["coverage_after"] > mono["coverage_before"]
-    assert "monocular views: 1" in capsys.readouterr().out
+    assert mono["zoom_mm"] == 35.0 and "monocular views: 1 at 35 mm" in capsys.readouterr().out
 
 
 def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):

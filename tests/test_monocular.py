@@ -194,9 +194,30 @@ def test_a_fill_adds_accurate_cells_to_the_loops_map_and_says_what_it_cost(calib
     assert set(fill.map.cue_grid()[fill.map.mapped & ~before.mapped].ravel()) == {1}   # cue 'focus'
 
 
+def test_a_fill_at_35_mm_sees_more_per_frame_through_a_modelled_calibration(calibration, lab_scene):
+    assert not any(abs(z - 0.035) < 1e-9 for z in calibration.zooms_m)   # calibrated at 105 and 17.5 mm only
+    world = VirtualHead(lab_scene, seed=0)
+    run = reconstruct(world.device, calibration, fixations=1, mode="full_grid", progress=False)
+    before = run.map.copy()
+    fill = fill_by_monocular_focus(world.device, calibration, run.map, options=MonocularOptions(aims=2, zoom_m=0.035))
+    assert len(fill.log) == 2 and set(fill.log["reason"]) == {"merged"}
+    assert world.device.state.zoom == pytest.approx(ZOOM_MIN_M)
+    field = tuple(run.parameters["field_rad"])
+    added = added_cell_errors(before, fill.map, world.truth, field=field)
+    # measured: 37 frames, 4 727 cells added, 97.6 % within 1 %, 0.74 % beyond 5 %, coverage +3.84 points
+    # (the same two views at 105 mm: 86 frames, 1 673 cells, all within 1 %, +1.39 points)
+    assert fill.frames < 60 and added["cells"] > 3000
+    assert added["within_1pct"] >= 0.95 and added["gross_fraction"] <= 0.02
+    assert fill_metrics(world, before, fill, field=field)["coverage_gain"] > 0.025
+
+
 def test_fill_options_are_checked():
     with pytest.raises(ValueError, match="aims"):
         MonocularOptions(aims=-1)
+    with pytest.raises(ValueError, match="zoom_m"):
+        MonocularOptions(zoom_m=0.2)
+    with pytest.raises(ValueError, match="f_number"):
+        MonocularOptions(f_number=1.0)
     with pytest.raises(ValueError, match="grid"):
         MonocularOptions(grid=(0, 4))
     with pytest.raises(TypeError, match="options must be a MonocularOptions"):

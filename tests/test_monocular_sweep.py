@@ -14,10 +14,11 @@ from vsrlib.study import sweep_config as sc
 matplotlib.use("Agg")
 
 
-def _row(scene, seed, before, after, within, gross, frames, *, monocular=8, fixations=12):
+def _row(scene, seed, before, after, within, gross, frames, *, monocular=8, fixations=12, zoom=None):
+    zoom = {} if zoom is None else {"monocular_zoom": zoom}     # a row made before the zoom was a parameter: none
     return {"stage": "reconstruct", "scene": f"scenes/{scene}.toml", "mode": "full_grid", "fixations": fixations,
             "seed": seed, "noise_sigma": 1.0, "quick": False, "continuation": "planes",
-            "after_failure": "retry_registration", "visibility": "none", "monocular": monocular,
+            "after_failure": "retry_registration", "visibility": "none", "monocular": monocular, **zoom,
             "coverage": after, "field_gross_error_fraction": 1e-4, "field_mean_abs_rel_error": 4e-4,
             "monocular.before.coverage": before, "monocular.before.field_gross_error_fraction": 5e-5,
             "monocular.before.field_mean_abs_rel_error": 3e-4, "monocular.before.frames": 1000,
@@ -76,3 +77,41 @@ def test_the_sweeps_monocular_parameter(tmp_path):
     assert task["monocular"] == 0
     old = {k: v for k, v in task.items() if k != "monocular"}
     assert sc.task_id(task, {}) == sc.task_id(old, {}) != sc.task_id({**task, "monocular": 8}, {})
+
+
+def test_views_at_two_zooms_are_compared_seed_by_seed():
+    wide = [_row("thin", 0, 0.60, 0.70, 0.99, 0.002, 280, monocular=16, zoom=35.0),
+            _row("thin", 1, 0.58, 0.61, 0.97, 0.01, 290, monocular=16, zoom=35.0),
+            _row("lab", 0, 0.91, 0.915, 0.98, 0.0, 150, monocular=16, zoom=35.0),
+            _row("lab", 2, 0.90, 0.95, 1.0, 0.0, 150, monocular=16, zoom=35.0)]      # no 105 mm row: unpaired
+    table = pd.concat([_table(), pd.DataFrame(wide)], ignore_index=True)
+    long = ms.monocular_rows(table, views=8)                   # the rows without a zoom ran at 105 mm
+    assert len(long) == 3 and len(ms.monocular_rows(table, views=16)) == 0
+    wide_rows = ms.monocular_rows(table, views=16, zoom_mm=35.0)
+    assert sorted(zip(wide_rows["scene"], wide_rows["seed"])) == [("lab", 0), ("lab", 2), ("thin", 0), ("thin", 1)]
+    comparison = ms.compare_zooms(long, wide_rows).set_index("scene")
+    # thin: 0.70 against 0.62 and 0.61 against 0.62 (one seed less); lab: 0.915 on both (no less, not more)
+    assert comparison.loc["thin", "seeds"] == 2 and comparison.loc["lab", "seeds"] == 1
+    assert comparison.loc["thin", "wide_no_less"] == 1 and not comparison.loc["thin", "wide_better"]
+    assert comparison.loc["lab", "wide_no_less"] == 1 and not comparison.loc["lab", "wide_better"]
+    assert comparison.loc["thin", "coverage_after_wide"] == pytest.approx(0.655)
+    assert comparison.loc["thin", "frames_per_point_wide"] == pytest.approx((280 / 10 + 290 / 3) / 2)
+    m = ms.zoom_comparison_metrics(ms.compare_zooms(long, wide_rows))
+    assert m["pairs"] == 3 and m["scenes"] == 2 and m["scenes_wide_better"] == 0
+    assert m["min_scene_coverage_after_wide"] == pytest.approx(0.655)
+    better = ms.compare_zooms(long[long["scene"] == "thin"], wide_rows[wide_rows["seed"] != 1])
+    assert bool(better["wide_better"].iloc[0]) and ms.zoom_comparison_metrics(better)["scenes_wide_better"] == 1
+    empty = ms.zoom_comparison_metrics(ms.compare_zooms(long.iloc[0:0], wide_rows))
+    assert empty["pairs"] == 0 and empty["min_scene_coverage_after_wide"] is None
+
+
+def test_the_sweeps_monocular_zoom_parameter(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\nname = "s"\n[[grid]]\nstage = "reconstruct"\nmonocular_zoom = 200.0\n')
+    with pytest.raises(sc.SweepConfigError, match=r"monocular_zoom must be a focal length in mm, 17\.5\.\.105"):
+        sc.load_sweep_config(path)
+    task = dict(sc.expand_block({"stage": "reconstruct", "monocular": 8}, "t")[0])
+    assert task["monocular_zoom"] == 105.0
+    old = {k: v for k, v in task.items() if k != "monocular_zoom"}
+    assert sc.task_id(task, {}) == sc.task_id(old, {}) != sc.task_id({**task, "monocular_zoom": 35.0}, {})
+    assert dict(sc.expand_block({"stage": "reconstruct", "monocular_zoom": 35}, "t")[0])["monocular_zoom"] == 35.0

@@ -120,6 +120,17 @@ monocular = 2
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+after_failure = "retry_registration"
+monocular = 2
+monocular_zoom = 35.0
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -149,7 +160,8 @@ def quick_sweep(tmp_path_factory):
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
     with both rules after a failure: 08's fixation budget; each also with visibility = home; the two-fixation
-    one retrying after a failed registration also with two monocular views) and of the lab without its barrel,
+    one retrying after a failed registration also with two monocular views, at 105 and at 35 mm) and of the lab
+    without its barrel,
     and one-fixation ablations of the lab (on paper mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
     config = folder / "quick.toml"
@@ -165,7 +177,7 @@ def quick_results(tmp_path_factory, quick_sweep):
     results = tmp_path_factory.mktemp("results")
     assert main(["reproduce", "--quick", "--jobs", "2", "--results", str(results),
                  "-p", "SWEEP_TABLE", str(quick_sweep), "-p", "BUDGET_FIXATIONS", "2",
-                 "-p", "REFERENCE_FIXATIONS", "1", "-p", "MONOCULAR_VIEWS", "2"]) == 0
+                 "-p", "REFERENCE_FIXATIONS", "1", "-p", "MONOCULAR_VIEWS", "2", "-p", "WIDE_VIEWS", "2"]) == 0
     return results
 
 
@@ -618,8 +630,8 @@ def _check_monocular(m, raw, out):
     import pandas as pd
 
     rows = raw[(raw["stage"] == "reconstruct") & (raw["monocular"].fillna(0) == 2)]
-    assert len(rows) == 1 and m["monocular_views"] == 2
-    row = rows.iloc[0]
+    assert len(rows) == 2 and m["monocular_views"] == 2 and set(rows["monocular_zoom"]) == {105.0, 35.0}
+    row = rows[rows["monocular_zoom"] == 105.0].iloc[0]
     plain = raw[(raw["stage"] == "reconstruct") & (raw["fixations"] == 2) & (raw["visibility"] != "home")
                 & (raw["after_failure"] == "retry_registration") & (raw["monocular"].fillna(0) == 0)].iloc[0]
     # the loop before the views is the same task's loop without them, and both are scored by truth
@@ -633,6 +645,25 @@ def _check_monocular(m, raw, out):
     assert m["monocular"]["min_scene_median_added_within_1pct"] == lab["added_within_1pct"]
     assert (out / "monocular_views.png").is_file()
     assert list(pd.read_csv(out / "monocular_summary.csv")["scene"]) == ["lab"]
+    _check_wide_monocular(m, rows[rows["monocular_zoom"] == 35.0].iloc[0], row, out)
+
+
+def _check_wide_monocular(m, wide, long, out):
+    """08's views at 35 mm beside those at 105 mm: the same loop, then two views each (lab, seed 0)."""
+    import pandas as pd
+
+    assert m["monocular_wide_views"] == 2 and m["monocular_wide_zoom_mm"] == 35.0
+    assert wide["monocular.before.coverage"] == long["monocular.before.coverage"]     # the same loop's map
+    lab = m["monocular_wide"]["by_scene"]["lab"]
+    assert lab["seeds"] == 1 and lab["coverage_after"] == pytest.approx(wide["coverage"], rel=1e-9)
+    # against truth: what the wide views added is as accurate as the long views' (the claim's 95 %)
+    assert lab["added_within_1pct"] >= 0.95 and lab["added_gross"] <= 0.01
+    comparison = pd.read_csv(out / "monocular_zoom_comparison.csv")
+    assert list(comparison["scene"]) == ["lab"] and comparison["seeds"].tolist() == [1]
+    assert comparison["coverage_after_wide"].iloc[0] == pytest.approx(wide["coverage"], rel=1e-6)
+    assert comparison["coverage_after_long"].iloc[0] == pytest.approx(long["coverage"], rel=1e-6)
+    assert m["monocular_zoom_comparison"]["pairs"] == 1
+    assert (out / "monocular_wide_views.png").is_file()
 
 
 @pytest.mark.notebooks

@@ -20,7 +20,8 @@ import pandas as pd
 
 from vsrlib.evaluate.sweep_summary import _median, _plain_number, select_rows, tidy_table
 
-__all__ = ["MONOCULAR_COLUMNS", "monocular_rows", "monocular_summary", "monocular_metrics"]
+__all__ = ["MONOCULAR_COLUMNS", "monocular_rows", "monocular_summary", "monocular_metrics", "compare_zooms",
+           "zoom_comparison_metrics"]
 
 MONOCULAR_COLUMNS = {
     "coverage_before": "monocular.before.coverage", "coverage_after": "coverage",
@@ -113,4 +114,60 @@ def monocular_metrics(summary: pd.DataFrame) -> dict:
                              ("min_scene_median_added_cells", "added_cells", "min"),
                              ("min_scene_median_coverage_after", "coverage_after", "min")):
         out[key] = None if empty else _plain_number(getattr(summary[column], how)())
+    return out
+
+
+def compare_zooms(long_rows: pd.DataFrame, wide_rows: pd.DataFrame) -> pd.DataFrame:
+    """Two fills of the same loops, seed by seed: views at one zoom against views at another.
+
+    Parameters
+    ----------
+    long_rows, wide_rows : pandas.DataFrame
+        :func:`monocular_rows` of each (e.g. 8 views at 105 mm, 16 at 35 mm); only the seeds
+        both hold are compared, so each pair starts from the same loop's map.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Per scene: ``seeds`` (paired), medians of ``coverage_before`` and of each fill's
+        ``coverage_after_long`` / ``_wide``, ``frames_views_long`` / ``_wide``,
+        ``frames_per_point_long`` / ``_wide`` (frames per percentage point gained),
+        ``added_within_1pct_long`` / ``_wide``, ``added_gross_long`` / ``_wide``,
+        ``wide_no_less`` (seeds on which the wide fill covers at least as much: a map
+        without holes gains nothing either way) and ``wide_better`` (no less on every
+        seed, and more on the median).
+    """
+    merged = long_rows.merge(wide_rows, on=["scene", "seed"], suffixes=("_long", "_wide"))
+    records = []
+    for scene in dict.fromkeys(merged["scene"]):
+        g = merged[merged["scene"] == scene]
+        record = {"scene": scene, "seeds": int(len(g)), "coverage_before": _median(g["coverage_before_long"].to_numpy(float))}
+        for side in ("long", "wide"):
+            gain = g[f"coverage_gain_{side}"].to_numpy(float)
+            frames = g[f"frames_views_{side}"].to_numpy(float)
+            record.update({f"coverage_after_{side}": _median(g[f"coverage_after_{side}"].to_numpy(float)),
+                           f"frames_views_{side}": _median(frames),
+                           f"frames_per_point_{side}": _median(frames[gain > 0] / (100.0 * gain[gain > 0])),
+                           f"added_within_1pct_{side}": _median(g[f"added_within_1pct_{side}"].to_numpy(float)),
+                           f"added_gross_{side}": _median(g[f"added_gross_{side}"].to_numpy(float))})
+        record["wide_no_less"] = int((g["coverage_after_wide"] >= g["coverage_after_long"]).sum())
+        record["wide_better"] = bool(record["wide_no_less"] == len(g) and len(g)
+                                     and record["coverage_after_wide"] > record["coverage_after_long"])
+        records.append(record)
+    columns = ["scene", "seeds", "coverage_before"] + [f"{name}_{side}" for name in (
+        "coverage_after", "frames_views", "frames_per_point", "added_within_1pct", "added_gross")
+        for side in ("long", "wide")] + ["wide_no_less", "wide_better"]
+    return pd.DataFrame(records, columns=columns)
+
+
+def zoom_comparison_metrics(comparison: pd.DataFrame) -> dict:
+    """:func:`compare_zooms` as ``metrics.json`` figures: ``by_scene``, ``scenes``, ``pairs``,
+    ``scenes_wide_better`` (scenes whose ``wide_better`` holds) and ``min_scene_coverage_after_wide``
+    (None without rows)."""
+    out = {"by_scene": {row["scene"]: {k: _plain_number(v) for k, v in row.items() if k != "scene"}
+                        for _, row in comparison.iterrows()},
+           "scenes": int(len(comparison)), "pairs": int(comparison["seeds"].sum()) if len(comparison) else 0}
+    out["scenes_wide_better"] = int(comparison["wide_better"].astype(bool).sum())
+    out["min_scene_coverage_after_wide"] = (_plain_number(comparison["coverage_after_wide"].min())
+                                            if len(comparison) else None)
     return out

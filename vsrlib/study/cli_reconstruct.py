@@ -151,7 +151,8 @@ def write_monocular_fill(world, calibration, reconstruction, out_dir, *, views: 
     out.mkdir(parents=True, exist_ok=True)
     save_map(fill.map, out / "map.npz")
     atomic_write_bytes(out / "fill_log.csv", fill.log.to_csv(index=False, float_format="%.6g").encode())
-    return fill_metrics(world, reconstruction.map, fill, field=tuple(reconstruction.parameters["field_rad"]))
+    return {**fill_metrics(world, reconstruction.map, fill, field=tuple(reconstruction.parameters["field_rad"])),
+            "zoom_mm": options.zoom_m * 1e3}
 
 
 # ---------------------------------------------------------------------- command line
@@ -380,7 +381,8 @@ def _print_summary(metrics: dict, rec, out: Path) -> None:
           f"the field; occlusion predicted from the map: {metrics['occlusion_predicted_from_map']}")
     if "monocular" in metrics:
         m = metrics["monocular"]
-        print(f"monocular views: {m['views']} ({m['frames']} frames), {m['cells_new']} cells added, coverage "
+        print(f"monocular views: {m['views']} at {m['zoom_mm']:g} mm ({m['frames']} frames), {m['cells_new']} cells "
+              f"added, coverage "
               f"{100 * m['coverage_before']:.1f} -> {100 * m['coverage_after']:.1f} % (the filled map: monocular/)")
     print(f"written to {out}")
 
