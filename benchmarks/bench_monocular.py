@@ -2,11 +2,12 @@
 
 Usage::
 
-    python benchmarks/bench_monocular.py [--repeats N]
+    python benchmarks/bench_monocular.py [--repeats N] [--zoom MM]
 
 On the thin-occluders scene the left camera is aimed beside pole_4 (the wall behind it at
 3.5 m) and :func:`vsrlib.observer.estimate.monocular.monocular_view` sweeps 3.0 to 4.2 m at
-105 mm, then the same pose at 17.5 mm (a quick calibration). Printed: the frames of the view
+105 mm (or ``--zoom``, its calibration modelled between the calibrated zooms), then the same pose at 17.5 mm
+(a quick calibration). Printed: the frames of the view
 (the 105 mm sweep, the 17.5 mm grid), the median wall seconds of the whole view and of the
 line-of-sight tests alone over the repeats, the pixels kept and those dropped as hidden from
 home. What the views add over a whole run (coverage, frames per point) is in the sweep
@@ -38,10 +39,10 @@ TARGET_HOME = (1.24, 0.0, 3.5)
 RANGE_M = (3.0, 4.2)
 
 
-def one_view(scene, calibration) -> dict:
+def one_view(scene, calibration, zoom_m: float) -> dict:
     world = VirtualHead(scene, seed=3)
     t0 = time.perf_counter()
-    view = mono.monocular_view(world.device, calibration, TARGET_HOME, range_m=RANGE_M)
+    view = mono.monocular_view(world.device, calibration, TARGET_HOME, range_m=RANGE_M, zoom_m=zoom_m)
     seconds = time.perf_counter() - t0
     # the two line-of-sight tests again on the kept points (about the size monocular_view tests): their cost
     depth = view.P_left[..., 2].copy()
@@ -59,12 +60,16 @@ def one_view(scene, calibration) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--zoom", type=float, default=105.0, help="focal length of the view, mm (17.5..105)")
     args = parser.parse_args(argv)
+    if not 17.5 <= args.zoom <= 105.0:
+        parser.error(f"--zoom must be a focal length in mm, 17.5..105, got {args.zoom:g}")
     scene = load_scene(ROOT / "scenes" / "thin_occluders.toml")
-    calibration = calibrate_for_fixation(seed=0, quick=True)
-    runs = [one_view(scene, calibration) for _ in range(max(args.repeats, 1))]
+    zoom_m = args.zoom / 1e3
+    calibration = calibrate_for_fixation(seed=0, quick=True).with_zoom(zoom_m)
+    runs = [one_view(scene, calibration, zoom_m) for _ in range(max(args.repeats, 1))]
     first = runs[0]
-    print("monocular view beside pole_4 (thin_occluders), 105 mm sweep 3.0..4.2 m + 17.5 mm grid")
+    print(f"monocular view beside pole_4 (thin_occluders), {args.zoom:g} mm sweep 3.0..4.2 m + 17.5 mm grid")
     print(f"{'frames':>7} {'view s':>8} {'tests s':>8} {'kept px':>8} {'hidden px':>10}")
     print(f"{first['frames']:>7d} {statistics.median(r['seconds'] for r in runs):>8.2f} "
           f"{statistics.median(r['tests_s'] for r in runs):>8.2f} {first['kept']:>8d} {first['hidden']:>10d}")

@@ -218,6 +218,8 @@ def test_fill_options_are_checked():
         MonocularOptions(zoom_m=0.2)
     with pytest.raises(ValueError, match="f_number"):
         MonocularOptions(f_number=1.0)
+    with pytest.raises(ValueError, match="agreement"):
+        MonocularOptions(zoom_m=0.035, agreement=0.0)
     with pytest.raises(ValueError, match="grid"):
         MonocularOptions(grid=(0, 4))
     with pytest.raises(TypeError, match="options must be a MonocularOptions"):

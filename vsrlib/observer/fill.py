@@ -47,26 +47,11 @@ from vsrlib.observer.map.patch import patch_from_camera_points
 from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.observer.select.gaps import gap_targets, view_width_rad
 
-__all__ = ["MonocularOptions", "MonocularFill", "fill_by_monocular_focus", "window_agreement", "FILL_COLUMNS"]
+__all__ = ["MonocularOptions", "MonocularFill", "fill_by_monocular_focus", "FILL_COLUMNS"]
 
 FILL_COLUMNS = ("aim", "reason", "target_azimuth_deg", "target_elevation_deg", "range_near_m", "range_far_m",
                 "gap_cells", "frames", "windows_measured", "windows_kept", "pixels_hidden", "points", "cells_new",
                 "seconds")
-
-
-def window_agreement(zoom_m: float) -> float:
-    """The neighbour agreement (relative) of a view's windows at focal length ``zoom_m`` (m).
-
-    3 % at 105 mm, where it was first set, and half that at 35 mm, a power law of the focal
-    length between (and beyond) the two: a 16 px window at 35 mm spans three times the angle,
-    so beside a depth edge it mixes more of the other surface, and a mixed window's depth
-    lies between the two surfaces, differing from its neighbours' by less than the edge's
-    step. Measured on the lab (seed 0, six fixations, then 8 views at 35 mm, against truth):
-    at 3 % the added cells were 98.4 % within 1 % (the barrel's 91 %: windows at its rims
-    put 1.4 % too far), at 1.5 % 99.4 % (the barrel's 99.7 %) for 14 % fewer cells.
-    """
-    zoom_m = check_number("zoom_m", zoom_m, lo=ZOOM_MIN_M, hi=ZOOM_MAX_M)
-    return 0.03 * (zoom_m / ZOOM_MAX_M) ** (math.log(2.0) / math.log(3.0))
 
 
 @dataclass(frozen=True)
@@ -90,10 +75,12 @@ class MonocularOptions:
         Focus windows tiling each view.
     max_frames : int
         Most frames per view's sweep.
-    agreement : float, optional
-        Relative depth agreement of neighbouring windows (and of the four round a pixel).
-        Default :func:`window_agreement` of ``zoom_m``: 3 % at 105 mm, tighter at a shorter
-        zoom, whose windows are wider and mix more of the surfaces beside an edge.
+    agreement : float
+        Relative depth agreement of neighbouring windows (and of the four round a pixel), at
+        every zoom. (Tightened to 1.5 % at 35 mm, where a window spans three times the angle,
+        the lab's added cells were 99.4 % within 1 % instead of 98.4 %, but the corridor's
+        slanted walls, whose neighbouring windows differ by more, gave nothing: measured
+        after six and twelve fixations, seed 0.)
     min_gap_cells, ring_cells, range_margin :
         Of :func:`vsrlib.observer.select.gaps.gap_targets`.
     """
@@ -103,7 +90,7 @@ class MonocularOptions:
     f_number: float = MONOCULAR_F_NUMBER
     grid: tuple = MONOCULAR_GRID
     max_frames: int = 32
-    agreement: float | None = None
+    agreement: float = 0.03
     min_gap_cells: int = 150
     ring_cells: int = 20
     range_margin: float = 0.15
@@ -114,8 +101,6 @@ class MonocularOptions:
         check_number("f_number", self.f_number, lo=F_NUMBER_MIN, hi=F_NUMBER_MAX)
         object.__setattr__(self, "grid", check_grid_shape("grid", self.grid))
         check_number("max_frames", self.max_frames, lo=3, hi=1000, integer=True)
-        if self.agreement is None:
-            object.__setattr__(self, "agreement", window_agreement(self.zoom_m))
         check_number("agreement", self.agreement, lo=0.0, hi=0.5, lo_open=True)
         check_number("min_gap_cells", self.min_gap_cells, lo=1, integer=True)
         check_number("ring_cells", self.ring_cells, lo=1, hi=500, integer=True)
