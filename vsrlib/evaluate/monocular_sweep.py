@@ -141,7 +141,8 @@ def compare_zooms(long_rows: pd.DataFrame, wide_rows: pd.DataFrame) -> pd.DataFr
     records = []
     for scene in dict.fromkeys(merged["scene"]):
         g = merged[merged["scene"] == scene]
-        record = {"scene": scene, "seeds": int(len(g)), "coverage_before": _median(g["coverage_before_long"].to_numpy(float))}
+        record = {"scene": scene, "seeds": int(len(g)),
+                  "coverage_before": _median(g["coverage_before_long"].to_numpy(float))}
         for side in ("long", "wide"):
             gain = g[f"coverage_gain_{side}"].to_numpy(float)
             frames = g[f"frames_views_{side}"].to_numpy(float)

@@ -54,7 +54,8 @@ PAPER_FIXATIONS = 6
 _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick")
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
-                    "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0, "monocular_zoom": 105.0}
+                    "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0,
+                    "monocular_zoom": 105.0}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not

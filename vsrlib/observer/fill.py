@@ -209,8 +209,8 @@ def fill_by_monocular_focus(device, calibration: LensCalibration, surface_map: S
 
     rows, tried, views = [], [], []
     stop = f"{options.aims} view(s) done"
-    for k in tqdm(range(1, options.aims + 1), desc=f"monocular views ({options.zoom_m * 1e3:g} mm)", unit="view", disable=not progress,
-                  file=sys.stderr):
+    for k in tqdm(range(1, options.aims + 1), desc=f"monocular views ({options.zoom_m * 1e3:g} mm)", unit="view",
+                  disable=not progress, file=sys.stderr):
         targets = gap_targets(out, field=field, min_cells=options.min_gap_cells, ring_cells=options.ring_cells,
                               range_margin=options.range_margin, tried=tried, tile_rad=tile_rad)
         if not targets:

@@ -60,7 +60,8 @@ STAGE_VERSION = 1
 """Bumped when a stage's figures change meaning, so that old rows are not reused."""
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
-                     "estimation", "fusion", "continuation", "after_failure", "scan", "visibility", "monocular", "monocular_zoom")
+                     "estimation", "fusion", "continuation", "after_failure", "scan", "visibility", "monocular",
+                     "monocular_zoom")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
