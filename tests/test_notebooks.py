@@ -201,6 +201,9 @@ def test_saved_notebook_follows_the_rules(name):
     assert first.cell_type == "code" and "parameters" in first.metadata.get("tags", [])
     for constant in ("OUT_DIR", "SEED", "QUICK"):
         assert f"{constant} =" in first.source, f"{name}: parameters cell lacks {constant}"
+    # nbformat.read fills a missing id in (with a warning), so the file itself is read for them
+    raw_cells = json.loads(CONFIG.notebooks[name].path.read_text())["cells"]
+    assert all(cell.get("id") for cell in raw_cells), f"{name}: a cell without an id (nbformat 4.5 asks for one)"
     for cell in nb.cells:
         if cell.cell_type == "code":
             assert not cell.outputs and cell.execution_count is None, f"{name}: saved with outputs"
