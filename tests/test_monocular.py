@@ -16,8 +16,9 @@ from vsrlib.evaluate.fixation import calibrate_for_fixation
 from vsrlib.evaluate.mapping import true_ranges
 from vsrlib.evaluate.monocular import added_cell_errors, fill_metrics
 from vsrlib.observer.cues.focus_peak import CORE_BLUR_PX, blur_px_per_step
-from vsrlib.observer.estimate.monocular import (FocusRangeError, agreeing_windows, hidden_behind, monocular_view,
-                                                pixel_depths, sweep_steps_for)
+from vsrlib.observer.estimate.monocular import (FocusRangeError, agreeing_windows, bracketed_peaks,
+                                                depth_edge_windows, hidden_behind, monocular_view,
+                                                nearer_than_sweep, pixel_depths, sweep_end_depths, sweep_steps_for)
 from vsrlib.observer.fill import FILL_COLUMNS, MonocularOptions, fill_by_monocular_focus
 from vsrlib.observer.loop import reconstruct
 from vsrlib.observer.map.field import angles_from_points, directions_from_angles
@@ -119,6 +120,56 @@ def test_windows_are_kept_where_neighbours_agree_and_pixels_interpolated_between
     assert np.isnan(across[100, 4 * 64 - 10]) and np.isfinite(across[100, 100])   # no depth across an edge
 
 
+class _Swept:
+    """A focus grid's sweep alone: criterion values (k, n, m) at focus steps (k,)."""
+
+    def __init__(self, steps, values):
+        self.sweep_steps, self.values = np.asarray(steps), np.asarray(values, float)
+
+
+def test_a_peak_at_an_end_of_the_sweep_is_a_bound_not_a_depth(calibration):
+    cal = calibration.at(ZOOM_MAX_M)
+    steps = np.array([300, 310, 320, 330, 340])              # swept in this order; larger steps focus nearer
+    assert cal.distance(340) < cal.distance(300)
+    rising = [1.0, 2.0, 3.0, 4.0, 5.0]                       # largest at the nearest step
+    falling = rising[::-1]                                   # largest at the farthest
+    peaked = [1.0, 3.0, 5.0, 3.0, 1.0]
+    flat = [5.0, 5.0, 5.0, 5.0, 5.1]                         # a blank window: no prominence
+    values = np.array([rising, falling, peaked, flat]).T.reshape(5, 2, 2)
+    grid = _Swept(steps, values)
+    assert bracketed_peaks(grid).tolist() == [[False, False], [True, False]]
+    ends = sweep_end_depths(grid, cal)
+    assert ends[0, 0] == pytest.approx(float(cal.distance(340))) and ends[0, 1] == pytest.approx(
+        float(cal.distance(300)))
+    assert np.isnan(ends[1]).all()                           # bracketed, or blank
+    assert nearer_than_sweep(grid, cal).tolist() == [[True, False], [False, False]]
+    # the order of the sweep does not matter
+    order = [4, 0, 3, 1, 2]
+    shuffled = _Swept(steps[order], values[order])
+    assert np.array_equal(bracketed_peaks(shuffled), bracketed_peaks(grid))
+    assert np.allclose(sweep_end_depths(shuffled, cal), ends, equal_nan=True)
+
+
+def test_windows_across_a_depth_edge_are_found_on_both_sides():
+    depth = np.full((6, 6), 3.0)
+    depth[:, :2] = 1.5                                       # a near surface on the left two columns
+    depth[0, 5] = np.nan
+    depth[5, 5] = 3.2                                        # 6.7 %: a slant, not an edge
+    edge = depth_edge_windows(depth)
+    assert edge[:, 1].all() and edge[:, 2].all()             # both sides of the edge
+    assert not edge[:, 0].any() and not edge[:, 3:].any()    # a missing neighbour or a slant is no edge
+    assert edge.sum() == 12
+
+
+def test_pixels_beyond_the_outermost_window_centres_get_no_depth_unless_asked():
+    windows = [(r * 64, c * 64, 64, 64) for r in range(8) for c in range(8)]
+    depth = np.full((8, 8), 3.0)
+    inner = pixel_depths(depth, windows)
+    assert np.isnan(inner[:32]).all() and np.isnan(inner[:, 480:]).all()     # centres at 31.5 .. 479.5
+    assert np.isfinite(inner[32:480, 32:480]).all()
+    assert np.isfinite(pixel_depths(depth, windows, beyond_centres=True)).all()
+
+
 def test_a_point_behind_a_surface_in_its_direction_is_hidden():
     d = directions_from_angles(np.radians([0.0, 1.0]), np.radians([0.0, 0.0]))
     surface = d[:1] * 1.5                               # a surface at 1.5 m straight ahead
@@ -140,7 +191,7 @@ def test_a_long_view_beside_a_pole_keeps_accurate_depths_and_nothing_home_cannot
     assert objects == {"rear_wall", "pole_4"}
     kept = np.isfinite(view.P_left).all(axis=2) & (view.confidence > 0)
     rel = (view.P_left[..., 2] - truth["depth"]) / truth["depth"]
-    # measured: 90 760 pixels kept, all within 0.15 % of the true depth
+    # measured: 79 896 pixels kept, all within 0.15 % of the true depth
     assert kept.sum() > 60000 and np.abs(rel[kept]).max() < 0.005
     assert np.all(view.sigma_m[kept] > 0) and np.all(np.isnan(view.sigma_m[~kept]))
 
@@ -151,13 +202,16 @@ def test_a_long_view_beside_a_pole_keeps_accurate_depths_and_nothing_home_cannot
 
     assert home_sees(view.P_left[kept]).all()           # measured: not one kept point is hidden from home
     # without the line-of-sight test many of the kept depths would have been the wall behind the pole
-    before = pixel_depths(np.where(agreeing_windows(view.grid.depth_m), view.grid.depth_m, np.nan),
-                          view.grid.cell_windows)
+    g = view.grid
+    measured = np.where(bracketed_peaks(g), g.depth_m, np.nan)
+    beside = np.where(np.isfinite(measured), measured, sweep_end_depths(g, calibration.at(ZOOM_MAX_M)))
+    windows = agreeing_windows(measured) & ~depth_edge_windows(beside)
+    before = pixel_depths(np.where(windows, measured, np.nan), g.cell_windows)
     dropped = np.isfinite(before) & ~kept
     rows, cols = np.nonzero(dropped)
     P = pixel_directions(ZOOM_MAX_M, rows, cols) * before[rows, cols][:, None]
     assert view.pixels_hidden == dropped.sum() > 50000
-    assert np.mean(~home_sees(P)) > 0.5                 # measured 0.62: conservative, but it drops the hidden
+    assert np.mean(~home_sees(P)) > 0.5                 # measured 0.61: conservative, but it drops the hidden
 
 
 def test_a_view_the_head_cannot_aim_or_focus_moves_nothing(calibration, lab_world):
@@ -186,7 +240,7 @@ def test_a_fill_adds_accurate_cells_to_the_loops_map_and_says_what_it_cost(calib
     assert fill.cells_new == int(fill.map.mapped.sum() - before.mapped.sum())
     field = tuple(run.parameters["field_rad"])
     added = added_cell_errors(before, fill.map, world.truth, field=field)
-    # measured (quick calibration): 2 views, 86 frames, 1 673 cells, all within 1 %, coverage +1.39 points
+    # measured (quick calibration): 2 views, 86 frames, 1 110 cells, all within 1 %, coverage +0.92 points
     assert added["cells"] > 800 and added["within_1pct"] >= 0.98 and added["gross_fraction"] <= 0.01
     m = fill_metrics(world, before, fill, field=field)
     assert m["coverage_gain"] > 0.007 and m["frames_per_coverage_point"] == pytest.approx(
@@ -204,10 +258,10 @@ def test_a_fill_at_35_mm_sees_more_per_frame_through_a_modelled_calibration(cali
     assert world.device.state.zoom == pytest.approx(ZOOM_MIN_M)
     field = tuple(run.parameters["field_rad"])
     added = added_cell_errors(before, fill.map, world.truth, field=field)
-    # measured: 37 frames, 4 727 cells added, 97.6 % within 1 %, 0.74 % beyond 5 %, coverage +3.84 points
-    # (the same two views at 105 mm: 86 frames, 1 673 cells, all within 1 %, +1.39 points)
+    # measured: 37 frames, 4 359 cells added, 98.7 % within 1 %, none beyond 5 %, coverage +3.58 points
+    # (the same two views at 105 mm: 86 frames, 1 110 cells, all within 1 %, +0.92 points)
     assert fill.frames < 60 and added["cells"] > 3000
-    assert added["within_1pct"] >= 0.95 and added["gross_fraction"] <= 0.02
+    assert added["within_1pct"] >= 0.96 and added["gross_fraction"] <= 0.005
     assert fill_metrics(world, before, fill, field=field)["coverage_gain"] > 0.025
 
 

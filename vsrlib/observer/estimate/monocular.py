@@ -11,8 +11,11 @@ One view (:func:`monocular_view`):
 2. sweep the left focus over the range span asked (the map's ranges round the hole), at
    most ``max_frames`` frames spaced by about the criterion peak's half-width, and find
    every window's in-focus distance (:func:`vsrlib.observer.cues.focus_grid.focus_grid`);
-3. keep a window when enough of its neighbours agree with it within ``agreement`` (a
-   window across a depth edge mixes two surfaces; its neighbours then disagree), and give
+3. keep a window when the sweep brackets its criterion's peak (:func:`bracketed_peaks`: a
+   largest sample at either end says only that the surface lies past that end) and enough
+   of its neighbours agree with it within ``agreement`` (a window across a depth edge mixes
+   two surfaces; its neighbours then disagree), and none lies across a depth edge from it
+   (:func:`depth_edge_windows`: a straddling window agrees with the side it follows); give
    each pixel the depth interpolated between the four kept windows round it (first order
    on slanted surfaces), only where those four agree;
 4. drop a pixel whose line of sight from home passes behind a nearer surface (the map is
@@ -24,7 +27,9 @@ One view (:func:`monocular_view`):
    beside home), so the same pose is also swept at 17.5 mm (one focus lattice, six times
    the view), and its depths block too, both along each line of sight and as a range image
    about home (:func:`hidden_behind`: a thin surface, which a line of sight crosses in a
-   few centimetres of depth).
+   few centimetres of depth). A textured 17.5 mm window whose criterion rises to the
+   closest focus (:func:`nearer_than_sweep`) holds a surface at that distance or nearer:
+   it blocks from there.
 
 Each point's range standard deviation is the peak's step quantisation (one sweep
 spacing over sqrt 12) through the calibration's metres per step.
@@ -55,6 +60,7 @@ from vsrlib.observer.cues.vergence import aim_at
 from vsrlib.observer.map.field import angles_from_points
 
 __all__ = ["FocusRangeError", "MonocularView", "monocular_view", "sweep_steps_for", "agreeing_windows", "pixel_depths",
+           "bracketed_peaks", "depth_edge_windows", "sweep_end_depths", "nearer_than_sweep",
            "hidden_from_home_by_view", "hidden_behind", "MONOCULAR_F_NUMBER", "MONOCULAR_GRID"]
 
 MONOCULAR_F_NUMBER = 2.8
@@ -63,7 +69,11 @@ MONOCULAR_GRID = (32, 32)
 """Windows of the view: 16 px, 0.11 deg at 105 mm (a map cell is 0.1 deg)."""
 CONTEXT_GRID = (63, 63)
 """Windows of the same pose's 17.5 mm view (16 px every 8 px,
-:func:`~vsrlib.observer.cues.focus_grid.overlapping_windows`), which shows what could stand between home and the long view; a pixel takes its windows' nearest depth."""
+:func:`~vsrlib.observer.cues.focus_grid.overlapping_windows`), which shows what could stand between
+home and the long view; a pixel takes its windows' nearest depth."""
+DEPTH_EDGE = 0.1
+"""Neighbouring windows whose depths differ by more than this share lie across an edge (a
+slanted wall at 80 deg incidence differs by 3 % over the 0.33 deg between windows at 35 mm)."""
 OWN_MARGIN = 0.005
 """A line of sight blocked where it runs deeper than the long view's own depth by this share."""
 CONTEXT_MARGIN = 0.04
@@ -164,9 +174,85 @@ def agreeing_windows(depth_m: np.ndarray, *, agreement: float = 0.03, min_neighb
     return np.isfinite(d) & (agree >= min_neighbours)
 
 
-def pixel_depths(depth_m: np.ndarray, windows, *, agreement: float = 0.03, size: int = SENSOR_PX) -> np.ndarray:
+def depth_edge_windows(depth_m: np.ndarray, *, step: float = DEPTH_EDGE) -> np.ndarray:
+    """(n, m) bool: windows with a depth beside a measured neighbour (of 8) more than ``step`` off.
+
+    A window that straddles an occluding edge holds both surfaces; its peak follows the one
+    of more contrast and its neighbours on that side agree, so the agreement test keeps it.
+    Dropping the windows on both sides of every depth edge loses a window's width of each
+    surface there and keeps its straddlers out of the map (measured on near_objects at
+    35 mm, where a window spans 0.33 deg: cylinder depths 0.5-2 px past its silhouette,
+    0.4 % of the views' points, 58 % too near, before).
+    """
+    d = np.asarray(depth_m, float)
+    padded = np.pad(d, 1, constant_values=np.nan)
+    n, m = d.shape
+    edge = np.zeros(d.shape, bool)
+    with np.errstate(invalid="ignore"):
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr or dc:
+                    other = padded[1 + dr:1 + dr + n, 1 + dc:1 + dc + m]
+                    edge |= np.abs(other - d) > step * np.fmin(other, d)
+    return np.isfinite(d) & edge
+
+
+def bracketed_peaks(grid: FocusGrid) -> np.ndarray:
+    """(n, m) bool: windows whose largest criterion sample lies strictly inside the sweep.
+
+    A window whose criterion is largest at the first or the last step swept has no peak
+    the sweep brackets: its surface may lie anywhere past that end (the fit's sub-step
+    peak, clipped to half a spacing past the end, is not a measurement). Measured on the
+    near_objects scene at 35 mm: a box at 0.81-0.88 m, nearer than the sweeps' near ends
+    (1.1-1.2 m), got depths of 1.1 m, 23-38 % too far, on 8 of 16 views.
+    """
+    order = np.argsort(np.asarray(grid.sweep_steps))
+    largest = np.argmax(np.asarray(grid.values)[order], axis=0)
+    return (largest > 0) & (largest < len(order) - 1)
+
+
+def sweep_end_depths(grid: FocusGrid, calibration: FocusCalibration, *, min_prominence: float = 0.2) -> np.ndarray:
+    """(n, m) m: for a textured window whose criterion is largest at an end of the sweep, that end's distance.
+
+    A bound, not a depth: the window's surface lies at that distance or past it (nearer
+    than the near end, farther than the far one). NaN where the sweep brackets the peak
+    or the window is blank (``min_prominence``, of
+    :func:`vsrlib.observer.cues.focus_grid.focus_grid`, tells texture from a blank window).
+    """
+    steps = np.asarray(grid.sweep_steps)
+    order = np.argsort(steps)
+    values = np.asarray(grid.values)[order]
+    ends = calibration.distance(steps[order][[0, -1]].astype(float))
+    vmax = values.max(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        prominence = np.where(vmax > 0, 1.0 - values.min(axis=0) / vmax, 0.0)
+    largest = np.argmax(values, axis=0)
+    textured = prominence >= min_prominence
+    out = np.full(largest.shape, np.nan)
+    out[textured & (largest == 0)] = ends[0]
+    out[textured & (largest == len(order) - 1)] = ends[1]
+    return out
+
+
+def nearer_than_sweep(grid: FocusGrid, calibration: FocusCalibration, *, min_prominence: float = 0.2) -> np.ndarray:
+    """(n, m) bool: textured windows whose criterion is largest at the sweep's nearest step.
+
+    Their surface stands at that step's in-focus distance or nearer, out of the lens's
+    reach when the sweep ends at its closest focus (:func:`sweep_end_depths`).
+    """
+    bound = sweep_end_depths(grid, calibration, min_prominence=min_prominence)
+    nearest = float(np.min(calibration.distance(np.asarray(grid.sweep_steps, float))))
+    return np.isclose(bound, nearest, rtol=1e-9)
+
+
+def pixel_depths(depth_m: np.ndarray, windows, *, agreement: float = 0.03, size: int = SENSOR_PX,
+                 beyond_centres: bool = False) -> np.ndarray:
     """(size, size) depths interpolated bilinearly between window centres; NaN where one of the
-    four windows round a pixel has no depth or they differ by more than ``agreement``."""
+    four windows round a pixel has no depth or they differ by more than ``agreement``, and,
+    unless ``beyond_centres``, outside the lattice of centres (the half window at the image's
+    edge takes its nearest centres' depths then: nothing beyond it tells whether an edge the
+    window straddles lies there; measured on near_objects at 35 mm, a cylinder's depth 3 px
+    past its silhouette along the image's edge)."""
     n, m = depth_m.shape
     r0, c0, h, w = (np.array(v, float).reshape(n, m) for v in zip(*windows))
     rc, cc = r0[:, 0] + h[:, 0] / 2.0 - 0.5, c0[0] + w[0] / 2.0 - 0.5
@@ -182,7 +268,8 @@ def pixel_depths(depth_m: np.ndarray, windows, *, agreement: float = 0.03, size:
                + a * b * corners[3])
         spread = corners.max(axis=0) - corners.min(axis=0)     # NaN where one is missing (then not ok)
         ok = np.all(np.isfinite(corners), axis=0) & (spread <= agreement * corners.min(axis=0))
-    return np.where(ok, out, np.nan)
+    inside = ((px >= rc[0]) & (px <= rc[-1]))[:, None] & ((px >= cc[0]) & (px <= cc[-1]))[None, :]
+    return np.where(ok & (inside | beyond_centres), out, np.nan)
 
 
 def hidden_from_home_by_view(P_left: np.ndarray, blockers, left_cam2home: np.ndarray, *,
@@ -276,15 +363,27 @@ def _window_map(window_values: np.ndarray, windows, size: int = SENSOR_PX) -> np
     return out
 
 
-def _hidden_pixels(depth: np.ndarray, near_m: float, wide: FocusGrid, state: HeadState) -> np.ndarray:
-    """(H, W) bool: the long view's pixels with a depth whose line of sight from home is blocked."""
+def _context_depths(wide: FocusGrid, calibration: FocusCalibration) -> np.ndarray:
+    """(n, m) m: the 17.5 mm windows' depths, and where a textured window peaks at the sweep's
+    nearest step (a surface at the closest focus or nearer), that step's distance, a bound
+    that blocks (measured on near_objects: a box at 0.81-0.88 m, which the 17.5 mm view saw on
+    38 630 pixels and ranged on 475, hid from home the card behind it on 5 of 16 views at 35 mm)."""
+    bound = nearer_than_sweep(wide, calibration)
+    nearest_m = float(np.min(calibration.distance(np.asarray(wide.sweep_steps, float))))
+    return np.where(bound, np.fmin(wide.depth_m, nearest_m), wide.depth_m)
+
+
+def _hidden_pixels(depth: np.ndarray, blocking: np.ndarray, near_m: float, context_depth: np.ndarray,
+                   context_windows, state: HeadState) -> np.ndarray:
+    """(H, W) bool: the long view's pixels with a depth whose line of sight from home is blocked
+    (by the view's own ``blocking`` depths, the context's, or the sweep's near end)."""
     left2home = camera2home(state, "left")
     rows, cols = np.nonzero(np.isfinite(depth))
     points = pixel_directions(state.zoom, rows, cols) * depth[rows, cols][:, None]
     # where the long view kept no depth (out of the sweep's span, mixed, blank) a surface may stand
     # nearer than the sweep: conservative, it blocks from the sweep's near end
-    own = np.where(np.isfinite(depth), depth, near_m)
-    context = _window_map(wide.depth_m, wide.cell_windows)
+    own = np.where(np.isfinite(blocking), blocking, near_m)
+    context = _window_map(context_depth, context_windows)
     seen = np.isfinite(context)
     context_home = transform_points(left2home, pixel_directions(ZOOM_MIN_M, *np.nonzero(seen))
                                     * context[seen][:, None])
@@ -346,14 +445,20 @@ def monocular_view(device, calibration: LensCalibration, target_home, *, range_m
     device.move(**aim.command(), zoom=zoom_m, f_number=f_number)
     state = device.state
     g = focus_grid(device, "left", calibration, grid=grid, steps=steps)
-    kept = agreeing_windows(g.depth_m, agreement=agreement)
-    depth = pixel_depths(np.where(kept, g.depth_m, np.nan), g.cell_windows, agreement=agreement)
+    measured = np.where(bracketed_peaks(g), g.depth_m, np.nan)
+    # a neighbour past an end of the sweep lies across an edge as surely as a measured one
+    beside = np.where(np.isfinite(measured), measured, sweep_end_depths(g, cal))
+    kept = agreeing_windows(measured, agreement=agreement) & ~depth_edge_windows(beside)
+    blocking = pixel_depths(np.where(kept, measured, np.nan), g.cell_windows, agreement=agreement,
+                            beyond_centres=True)
+    depth = pixel_depths(np.where(kept, measured, np.nan), g.cell_windows, agreement=agreement)
     near_m = float(cal.distance(steps[-1]))
     # the same pose at 17.5 mm: six times the view, so the surfaces that could stand between
     # home and the long view's points are seen too (coarse depths, hence the wide margin)
     device.move(zoom=ZOOM_MIN_M)
     wide = focus_grid(device, "left", calibration, grid=(1, 1), fine_grid=CONTEXT_GRID).fine
-    hidden = _hidden_pixels(depth, near_m, wide, state)
+    hidden = _hidden_pixels(depth, blocking, near_m, _context_depths(wide, calibration.at(ZOOM_MIN_M)),
+                            wide.cell_windows, state)
     depth[hidden] = np.nan
     rows, cols = np.mgrid[0:SENSOR_PX, 0:SENSOR_PX]
     P_left = pixel_directions(state.zoom, rows, cols) * depth[..., None]
@@ -362,5 +467,5 @@ def monocular_view(device, calibration: LensCalibration, target_home, *, range_m
     return MonocularView(P_left=P_left, sigma_m=_range_sigma(cal, depth, steps), confidence=confidence, state=state,
                          grid=g,
                          frames=int(device.frames_grabbed - frames0), windows_kept=int(kept.sum()),
-                         windows_measured=int(np.isfinite(g.depth_m).sum()), pixels_hidden=int(hidden.sum()),
+                         windows_measured=int(np.isfinite(measured).sum()), pixels_hidden=int(hidden.sum()),
                          context=wide)
