@@ -117,17 +117,7 @@ fixations = 2
 continuation = "planes"
 after_failure = "retry_registration"
 monocular = 2
-
-[[grid]]
-stage = "reconstruct"
-scene = "{root}/scenes/lab.toml"
-seed = 0
-mode = "full_grid"
-fixations = 2
-continuation = "planes"
-after_failure = "retry_registration"
-monocular = 2
-monocular_zoom = 35.0
+monocular_zoom = [105.0, 35.0]
 
 [[grid]]
 stage = "reconstruct"
