@@ -181,8 +181,8 @@ def depth_edge_windows(depth_m: np.ndarray, *, step: float = DEPTH_EDGE) -> np.n
     of more contrast and its neighbours on that side agree, so the agreement test keeps it.
     Dropping the windows on both sides of every depth edge loses a window's width of each
     surface there and keeps its straddlers out of the map (measured on near_objects at
-    35 mm, where a window spans 0.33 deg: cylinder depths 0.5-2 px past its silhouette,
-    0.4 % of the views' points, 58 % too near, before).
+    35 mm, where a window spans 0.33 deg, before: the cylinder's depth on the wall beside its
+    silhouette, up to 0.4 % of a view's points, 58 % too near).
     """
     d = np.asarray(depth_m, float)
     padded = np.pad(d, 1, constant_values=np.nan)
@@ -204,7 +204,7 @@ def bracketed_peaks(grid: FocusGrid) -> np.ndarray:
     the sweep brackets: its surface may lie anywhere past that end (the fit's sub-step
     peak, clipped to half a spacing past the end, is not a measurement). Measured on the
     near_objects scene at 35 mm: a box at 0.81-0.88 m, nearer than the sweeps' near ends
-    (1.1-1.2 m), got depths of 1.1 m, 23-38 % too far, on 8 of 16 views.
+    (1.1-1.2 m), got depths of 1.1 m, 23-38 % too far, on 3 of 16 views.
     """
     order = np.argsort(np.asarray(grid.sweep_steps))
     largest = np.argmax(np.asarray(grid.values)[order], axis=0)
@@ -367,7 +367,7 @@ def _context_depths(wide: FocusGrid, calibration: FocusCalibration) -> np.ndarra
     """(n, m) m: the 17.5 mm windows' depths, and where a textured window peaks at the sweep's
     nearest step (a surface at the closest focus or nearer), that step's distance, a bound
     that blocks (measured on near_objects: a box at 0.81-0.88 m, which the 17.5 mm view saw on
-    38 630 pixels and ranged on 475, hid from home the card behind it on 5 of 16 views at 35 mm)."""
+    38 630 pixels and ranged on 475, hid from home the card behind it on 4 of 16 views at 35 mm)."""
     bound = nearer_than_sweep(wide, calibration)
     nearest_m = float(np.min(calibration.distance(np.asarray(wide.sweep_steps, float))))
     return np.where(bound, np.fmin(wide.depth_m, nearest_m), wide.depth_m)
