@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vsrlib.common.head import camera2home  # noqa: E402
+from vsrlib.common.head import ZOOM_MAX_M, ZOOM_MIN_M, camera2home  # noqa: E402
 from vsrlib.common.optics import pixel_directions  # noqa: E402
 from vsrlib.common.transforms import transform_points  # noqa: E402
 from vsrlib.evaluate.fixation import calibrate_for_fixation  # noqa: E402
@@ -60,10 +60,11 @@ def one_view(scene, calibration, zoom_m: float) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--zoom", type=float, default=105.0, help="focal length of the view, mm (17.5..105)")
+    lo, hi = ZOOM_MIN_M * 1e3, ZOOM_MAX_M * 1e3
+    parser.add_argument("--zoom", type=float, default=hi, help=f"focal length of the view, mm ({lo:g}..{hi:g})")
     args = parser.parse_args(argv)
-    if not 17.5 <= args.zoom <= 105.0:
-        parser.error(f"--zoom must be a focal length in mm, 17.5..105, got {args.zoom:g}")
+    if not lo <= args.zoom <= hi:
+        parser.error(f"--zoom must be a focal length in mm, {lo:g}..{hi:g}, got {args.zoom:g}")
     scene = load_scene(ROOT / "scenes" / "thin_occluders.toml")
     zoom_m = args.zoom / 1e3
     calibration = calibrate_for_fixation(seed=0, quick=True).with_zoom(zoom_m)

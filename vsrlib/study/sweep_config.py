@@ -50,6 +50,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from vsrlib.common.head import ZOOM_MAX_M, ZOOM_MIN_M
+
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
            "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "VISIBILITIES", "MONOCULAR_MAX",
            "MONOCULAR_ZOOM_DEFAULT_MM",
@@ -102,13 +104,14 @@ says what they hide."""
 
 MONOCULAR_MAX = 64
 """Most views of ``monocular``: after the loop's fixations, that many views of the map's holes by
-monocular focus at 105 mm (:func:`vsrlib.observer.fill.fill_by_monocular_focus`); 0, the default,
+monocular focus at ``monocular_zoom`` (:func:`vsrlib.observer.fill.fill_by_monocular_focus`); 0, the default,
 none (the loop of every row before)."""
 
-MONOCULAR_ZOOM_DEFAULT_MM = 105.0
+MONOCULAR_ZOOM_DEFAULT_MM = ZOOM_MAX_M * 1e3
 """The views' focal length (mm) of a row that does not name ``monocular_zoom``: the rows made
 before it existed ran their views at 105 mm, the longest."""
-MONOCULAR_ZOOM_RANGE_MM = (17.5, 105.0)
+MONOCULAR_ZOOM_RANGE_MM = (ZOOM_MIN_M * 1e3, ZOOM_MAX_M * 1e3)
+"""The zoom lens's focal lengths (mm)."""
 
 _COMMON = {"seed": 0, "noise_sigma": 1.0, "quick": False}
 STAGE_PARAMETERS = {

@@ -60,7 +60,7 @@ from vsrlib.observer.cues.vergence import aim_at
 from vsrlib.observer.map.field import angles_from_points
 
 __all__ = ["FocusRangeError", "MonocularView", "monocular_view", "sweep_steps_for", "agreeing_windows", "pixel_depths",
-           "bracketed_peaks", "depth_edge_windows", "sweep_end_depths", "nearer_than_sweep",
+           "inside_centres", "bracketed_peaks", "depth_edge_windows", "sweep_end_depths", "nearer_than_sweep",
            "hidden_from_home_by_view", "hidden_behind", "MONOCULAR_F_NUMBER", "MONOCULAR_GRID"]
 
 MONOCULAR_F_NUMBER = 2.8
@@ -268,8 +268,18 @@ def pixel_depths(depth_m: np.ndarray, windows, *, agreement: float = 0.03, size:
                + a * b * corners[3])
         spread = corners.max(axis=0) - corners.min(axis=0)     # NaN where one is missing (then not ok)
         ok = np.all(np.isfinite(corners), axis=0) & (spread <= agreement * corners.min(axis=0))
-    inside = ((px >= rc[0]) & (px <= rc[-1]))[:, None] & ((px >= cc[0]) & (px <= cc[-1]))[None, :]
-    return np.where(ok & (inside | beyond_centres), out, np.nan)
+    out = np.where(ok, out, np.nan)
+    return out if beyond_centres else np.where(inside_centres(windows, size=size), out, np.nan)
+
+
+def inside_centres(windows, *, size: int = SENSOR_PX) -> np.ndarray:
+    """(size, size) bool: pixels inside the lattice of the windows' centres (rows and cols as
+    :func:`pixel_depths` takes them)."""
+    r0, c0, h, w = (np.array(v, float) for v in zip(*windows))
+    rc, cc = r0 + h / 2.0 - 0.5, c0 + w / 2.0 - 0.5
+    px = np.arange(size, dtype=float)
+    return (((px >= rc.min()) & (px <= rc.max()))[:, None]
+            & ((px >= cc.min()) & (px <= cc.max()))[None, :])
 
 
 def hidden_from_home_by_view(P_left: np.ndarray, blockers, left_cam2home: np.ndarray, *,
@@ -449,9 +459,10 @@ def monocular_view(device, calibration: LensCalibration, target_home, *, range_m
     # a neighbour past an end of the sweep lies across an edge as surely as a measured one
     beside = np.where(np.isfinite(measured), measured, sweep_end_depths(g, cal))
     kept = agreeing_windows(measured, agreement=agreement) & ~depth_edge_windows(beside)
+    # the half window beyond the outermost centres blocks lines of sight but gives no point
     blocking = pixel_depths(np.where(kept, measured, np.nan), g.cell_windows, agreement=agreement,
                             beyond_centres=True)
-    depth = pixel_depths(np.where(kept, measured, np.nan), g.cell_windows, agreement=agreement)
+    depth = np.where(inside_centres(g.cell_windows), blocking, np.nan)
     near_m = float(cal.distance(steps[-1]))
     # the same pose at 17.5 mm: six times the view, so the surfaces that could stand between
     # home and the long view's points are seen too (coarse depths, hence the wide margin)
