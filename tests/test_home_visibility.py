@@ -11,13 +11,18 @@ import math
 import numpy as np
 import pytest
 
-from vsrlib.common.head import BASELINE_M
+from vsrlib.common.head import BASELINE_M, HeadState, camera2home
 from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px, pixel_directions
 from vsrlib.evaluate.fixation import calibrate_for_fixation
 from vsrlib.observer.cues.focus_grid import focus_grid, overlapping_windows
-from vsrlib.observer.estimate.merge_filter import MergeFilterOptions, hidden_from_home, reliable_stereo_points
+from vsrlib.observer.estimate.home_visibility import (HOME_VISIBILITY_RIM_PX, behind_the_map, hidden_from_home,
+                                                    nearest_by_rows)
+from vsrlib.observer.estimate.merge_filter import MergeFilterOptions, reliable_stereo_points
 from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID, fine_prior
 from vsrlib.observer.estimate.stereo import estimate_local_surface
+from vsrlib.observer.map.field import directions_from_angles
+from vsrlib.observer.map.patch import SurfacePatch
+from vsrlib.observer.map.surface_map import SurfaceMap
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import load_scene
 
@@ -82,6 +87,47 @@ def test_a_slanted_surface_does_not_hide_itself():
     d = np.tile(60.0 + 0.4 * np.arange(400.0), (4, 1))
     assert not hidden_from_home(d, HOME_LEFT).any()
     assert not any(not _seen_free_oracle(d, 0, c) for c in range(0, 400, 7))
+
+
+def test_the_merge_filters_rim_keeps_a_slanted_surface_and_the_hidden_side():
+    # the merge filter's rim (16 px, margin 0.5 px per column of it) on the receding wall and the pole
+    rim = {"edge_px": HOME_VISIBILITY_RIM_PX, "edge_margin_px": 0.5 * HOME_VISIBILITY_RIM_PX}
+    slanted = np.tile(60.0 + 0.4 * np.arange(400.0), (4, 1))
+    assert not hidden_from_home(slanted, HOME_LEFT, **rim).any()
+    d = _wall_and_pole()
+    strict = hidden_from_home(d, HOME_LEFT, edge_px=0)
+    extra = np.flatnonzero(hidden_from_home(d, HOME_LEFT, **rim)[0] & ~strict[0])
+    assert 0 < extra.size <= HOME_VISIBILITY_RIM_PX and (extra < 200).all()
+
+
+def test_a_line_of_sight_leaving_the_image_counts_as_hidden_only_if_a_nearer_surface_could_be_there():
+    d = np.full((4, 400), 100.0)
+    # the nearest surface at 160 px: from column u the line of sight reaches it at u + 30
+    hidden = hidden_from_home(d, HOME_LEFT, edge_px=0, nearest_px=160.0)
+    assert hidden[:, 370:].all() and not hidden[:, :370].any()
+    assert not hidden_from_home(d, HOME_LEFT, edge_px=0).any()          # None: counted free
+    per_row = hidden_from_home(d, HOME_LEFT, edge_px=0, nearest_px=np.array([160.0, 160.0, 100.0, np.nan]))
+    assert per_row[:2, 370:].all() and not per_row[:2, :370].any() and not per_row[2:].any()
+
+
+def test_a_pole_just_outside_the_image_hides_what_the_nearest_surface_bounds():
+    full = _wall_and_pole(shape=(2, 440), pole_cols=(405, 423))
+    truly = hidden_from_home(full, HOME_LEFT, edge_px=0)[:, :400]     # what the pole hides, in view
+    crop = full[:, :400]                                                # the image ends before the pole
+    assert truly.sum() >= 2 * 24
+    assert not hidden_from_home(crop, HOME_LEFT, edge_px=0)[truly].any()
+    assert hidden_from_home(crop, HOME_LEFT, edge_px=0, nearest_px=160.0)[truly].all()
+
+
+def test_nearest_by_rows_takes_a_band_of_rows_round_each_row():
+    d = np.full((64, 50), 100.0)
+    d[:16, :10] = 200.0                 # a near surface in the top rows
+    d[48:] = np.nan                     # no match in the bottom rows
+    own = nearest_by_rows(d, band=0)
+    assert own[:16] == pytest.approx(200.0) and own[16:48] == pytest.approx(100.0)
+    assert np.isnan(own[48:]).all()
+    banded = nearest_by_rows(d, band=16)
+    assert banded[16:32] == pytest.approx(200.0) and banded[32:48] == pytest.approx(100.0)
 
 
 def test_focus_evidence_hides_only_with_its_margin():
@@ -183,13 +229,16 @@ def test_home_visibility_drops_what_the_poles_hide_from_home(calibration):
     hidden_home = _hidden_from_home_truth(world, surface, keep_home).sum()
     lost = keep_all & ~keep_home
     lost_visible = (~_hidden_from_home_truth(world, surface, lost)).sum()
-    # measured (seed 0): 8 443 hidden points kept before, 532 after (0.06). The test is
-    # conservative (a line of sight that passes behind a pole, as the left camera sees it,
-    # counts as hidden: how deep the pole is, no camera saw), so of the points dropped 0.38
-    # were in fact visible from home
+    # measured (seed 0): 8 443 hidden points kept before, none after (532 before the rim of 16 px and
+    # the right edge's strip). The test is conservative (a line of sight that passes behind a pole,
+    # as the left camera sees it, counts as hidden: how deep the pole is, no camera saw; and one
+    # that leaves the image before it comes as near as the row's nearest pole), so it drops 31 494
+    # of the 139 397 points (0.23), 0.73 of them in fact visible from home: the price on a view of
+    # poles, where the strip at the right edge is (174 - 109) / 2 = 33 px wide (medians over rows)
     assert hidden_all > 3000
-    assert hidden_home < 0.2 * hidden_all
-    assert lost_visible < 0.5 * lost.sum()
+    assert hidden_home < 0.01 * hidden_all
+    assert lost.sum() < 0.3 * keep_all.sum()
+    assert lost_visible < 0.85 * lost.sum()
 
 
 def test_fine_grid_needs_a_focus_grid_and_the_parallel_pair(lab_world, calibration):
@@ -200,3 +249,23 @@ def test_fine_grid_needs_a_focus_grid_and_the_parallel_pair(lab_world, calibrati
                                vergence_reset=False)
     with pytest.raises(ValueError, match="fine_grid must be"):
         focus_grid(lab_world.device, "left", calibration, fine_grid=(0, 3))
+
+
+def test_behind_the_map_is_what_lies_farther_than_a_mapped_surface():
+    surface_map = SurfaceMap()
+    state = HeadState()
+    # a pole mapped at 2.0 m over azimuth 0..0.5 deg, elevation -1..1 deg
+    az, el = np.meshgrid(np.radians(np.arange(0.02, 0.5, 0.05)), np.radians(np.arange(-1.0, 1.0, 0.05)))
+    d = directions_from_angles(az.ravel(), el.ravel())
+    surface_map.add_patch(SurfacePatch(2.0 * d, np.ones(len(d)), 0, "stereo", camera2home(state, "left"),
+                                       camera2home(state, "right"), 0.0175))
+    pole = directions_from_angles(np.radians(0.25), 0.0)
+    beside = directions_from_angles(np.radians(2.0), 0.0)
+    points = np.stack([3.0 * pole, 2.03 * pole, 1.5 * pole, 3.0 * beside, np.full(3, np.nan)])
+    # the wall behind the pole is hidden; within the map's 2 % tolerance, nearer, or unmapped, not
+    assert behind_the_map(surface_map, points).tolist() == [True, False, False, False, False]
+    assert behind_the_map(surface_map, points.reshape(5, 1, 3)).shape == (5, 1)
+    with pytest.raises(ValueError, match="P_home must be an"):
+        behind_the_map(surface_map, np.ones((4, 2)))
+    with pytest.raises(TypeError, match="surface_map must be a SurfaceMap"):
+        behind_the_map(None, points)

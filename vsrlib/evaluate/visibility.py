@@ -6,7 +6,7 @@ surface (a pole, a slat) the left camera sees wall that the home origin does not
 points put the wall's range on the pole's directions, gross errors that no cue's noise
 explains. The sweep's ``visibility = "home"`` rows merge only the points whose line of sight
 from home the left camera saw free
-(:func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`), with a fine focus lattice as
+(:func:`vsrlib.observer.estimate.home_visibility.hidden_from_home`), with a fine focus lattice as
 one more stereo hypothesis so that thin surfaces are matched and seen to hide. Here each such
 row is paired, by scene and seed, with the row of the same task but ``visibility = "none"``,
 and both are scored by ground truth (the rows' coverage and errors), never by the observer's

@@ -1007,7 +1007,7 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     step.row["patch_points_matched"] = int(np.count_nonzero(surface.valid))
     if settings.estimation == "joint":
         surface = _estimate_jointly(settings, state, step, surface, first=first)
-    keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter)
+    keep, confidence = reliable_stereo_points(surface, options=settings.merge_filter, surface_map=state.surface_map)
     step.row["patch_points"] = int(np.count_nonzero(keep))
     if keep.any():
         with_sigma = state.surface_map.fusion == "inverse_variance"

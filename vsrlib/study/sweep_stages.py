@@ -26,7 +26,7 @@ so a row's names are the notebook's ``metrics.json`` names:
   those when its registration failed, its neighbourhood when focus failed); its ``visibility``
   parameter ``none`` (every point the merge filter keeps) or ``home`` (only those the home
   origin sees, with the fine focus lattice as one more hypothesis:
-  :func:`vsrlib.observer.estimate.merge_filter.hidden_from_home`); its ``monocular`` parameter
+  :func:`vsrlib.observer.estimate.home_visibility.hidden_from_home`); its ``monocular`` parameter
   the views of the map's holes by focus after the fixations (0: none;
   :func:`vsrlib.observer.fill.fill_by_monocular_focus`, 2 at most in a quick task), at the focal
   length ``monocular_zoom`` (mm; 105, the longest, unless the row says otherwise), the row's

@@ -33,36 +33,21 @@ from scipy import ndimage
 
 from vsrlib.common.head import BASELINE_M, camera2home
 from vsrlib.common.optics import focal_length_px, pixel_directions
-from vsrlib.common.transforms import invert_transform, transform_points
+from vsrlib.common.transforms import transform_points
 from vsrlib.common.validate import check_number
-from vsrlib.observer.estimate.seed_hypotheses import fine_prior, local_census_costs
+from vsrlib.observer.estimate.home_visibility import behind_the_map, visible_from_home
+from vsrlib.observer.estimate.seed_hypotheses import local_census_costs
 from vsrlib.observer.estimate.stereo import LocalSurface
 from vsrlib.observer.estimate.uncertainty import range_sigma
 from vsrlib.observer.map.field import angles_from_points
 from vsrlib.observer.map.patch import patch_from_camera_points
 from vsrlib.observer.map.surface_map import SurfaceMap
 
-__all__ = ["FAILED_REGION_MIN_PX", "HOME_VISIBILITY_MARGIN_PX", "HOME_VISIBILITY_EDGE_MARGIN_PX",
-           "HOME_VISIBILITY_FOCUS_MARGIN", "MergeFilterOptions",
-           "reliable_stereo_points", "hidden_from_home", "surface_patch", "patch_from_local_surface",
-           "searched_without_estimate"]
+__all__ = ["FAILED_REGION_MIN_PX", "MergeFilterOptions", "reliable_stereo_points", "surface_patch",
+           "patch_from_local_surface", "searched_without_estimate"]
 
 FAILED_REGION_MIN_PX = 500
 """Size (pixels) from which a region searched in vain gets the wide ``failed_margin_px``."""
-
-
-HOME_VISIBILITY_MARGIN_PX = 1.0
-"""Disparity (px) by which a matched surface must stand in front of a line of sight from home to
-block it (:func:`hidden_from_home`): the matcher's noise on one surface is a fraction of a pixel."""
-
-HOME_VISIBILITY_EDGE_MARGIN_PX = 3.0
-"""Disparity margin (px) of a matched surface counted ``edge_px`` pixels along its row
-(:func:`hidden_from_home`): a slanted surface whose disparity grows by less than 0.5 px per column
-(a corridor's wall) never blocks itself."""
-
-HOME_VISIBILITY_FOCUS_MARGIN = 0.1
-"""Relative disparity by which a surface ranged by focus alone must stand in front of a line of
-sight from home to block it (:func:`hidden_from_home`)."""
 
 
 @dataclass(frozen=True)
@@ -87,8 +72,9 @@ class MergeFilterOptions:
         The local matching-cost test (> 0); None skips it.
     home_visibility : bool
         Drop the points the home origin cannot see past a nearer surface the left
-        camera matched (:func:`hidden_from_home`); False, the default, keeps them (the
-        paper's merge).
+        camera matched or the map holds
+        (:mod:`vsrlib.observer.estimate.home_visibility`); False, the default, keeps them
+        (the paper's merge).
 
     Raises
     ------
@@ -241,113 +227,8 @@ def _pass_local_cost(local_surface: LocalSurface, keep: np.ndarray, max_ratio: f
         return keep & ~(np.isfinite(chance) & (cost > max_ratio * chance))
 
 
-def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = BASELINE_M,
-                     margin_px: float = HOME_VISIBILITY_MARGIN_PX, focus_disparity=None,
-                     focus_margin: float = HOME_VISIBILITY_FOCUS_MARGIN, edge_px: int = 6,
-                     edge_margin_px: float = HOME_VISIBILITY_EDGE_MARGIN_PX) -> np.ndarray:
-    """Left-image pixels whose point the home origin does not see: a nearer matched surface is in the way.
-
-    The map holds, per direction about the home origin, the nearest surface (a range
-    image), but the points come from the left camera, 0.14 m to the left of home: just
-    left of a pole or a barrel the left camera sees the wall that home sees the pole in
-    front of, and merged, those wall points would fill the pole's directions with the
-    wall's range. On a parallel pair the home origin lies on the baseline, so the line
-    of sight from home to the point of pixel (row, u_P) at disparity d_P projects onto the
-    same row, its point at disparity d onto column u_P + (d - d_P) / 2 (d > d_P). A
-    matched pixel (row, u) to the right blocks it when its disparity exceeds
-    ``d_P + 2 (u - u_P) + margin_px``: that surface lies in front of the line of sight.
-    One pass per row: the running maximum, from the right, of ``d_u - 2 u``. The test is
-    conservative: a line of sight that passes *behind* a near surface, as the left camera
-    sees it, counts as blocked (how deep the surface reaches, no camera saw); on the
-    thin-occluders scene about a third of the points it drops were visible from home.
-
-    Parameters
-    ----------
-    disparity : (H, W) float ndarray, px
-        The matched disparities of the parallel pair (NaN where none): every match the
-        matcher accepted, not only those merged, so that a thin surface the merge filter
-        drops still hides what is behind it.
-    origin_left : (3,) array_like, m
-        The home origin in the left camera frame; it must lie on the baseline (x axis),
-        as on the paper's parallel pair, ``(baseline / 2, 0, 0)``.
-    baseline_m : float, m
-    margin_px : float, px
-        How far in front of the line of sight (in disparity) a matched surface must be.
-    focus_disparity : (H, W) float ndarray, px, optional
-        Disparities of the focus cue (the fine focus grid's, NaN where none): a thin
-        surface whose pixels the matcher gave the wrong disparity (carried over from the
-        wall) blocks by its focus depth, which must stand ``focus_margin`` (relative) in
-        front of the line of sight: focus at 17.5 mm is a few per cent off, a pole 60 %
-        nearer than the wall.
-    focus_margin : float
-        Relative disparity margin of the focus evidence.
-    edge_px : int, px
-        A near surface's left edge is matched up to this many pixels too far right (the
-        far surface's disparity carried onto its rim): each matched disparity also blocks
-        from the ``edge_px`` pixels on its left, by ``edge_margin_px``. The merge filter
-        passes its ``edge_margin_px``; 0 turns this off.
-    edge_margin_px : float, px
-
-    Returns
-    -------
-    (H, W) bool ndarray
-        True where a matched pixel's point is hidden from home; False elsewhere.
-
-    Raises
-    ------
-    ValueError
-        The home origin not on the left camera's x axis.
-
-    References
-    ----------
-    .. [1] A. L. Abbott and N. Ahuja, ICCV 1988, Section 5 step 3.3 (patches merged into
-       one composite map of the home frame) and Figure 3 (lines of sight and occlusion).
-    """
-    origin = np.asarray(origin_left, float).reshape(3)
-    if abs(origin[1]) > 1e-6 or abs(origin[2]) > 1e-6:
-        raise ValueError(f"origin_left must lie on the left camera's x axis (the baseline), got {origin.tolist()}")
-    d = np.asarray(disparity, float)
-    # d_P + 2 (u - u_P) in units of the half-baseline's parallax: 2 = baseline / (origin x)
-    gain = baseline_m / origin[0]
-    cols = np.arange(d.shape[1], dtype=float)[None, :]
-    g = np.where(np.isfinite(d), d - margin_px - gain * cols, -np.inf)
-    if edge_px:
-        # a near surface's left edge is matched a few pixels too far right (the wall's disparity
-        # carried onto it): each matched disparity also stands for the ``edge_px`` pixels on its left
-        near = np.nan_to_num(d, nan=-np.inf)
-        shifted = near.copy()
-        for k in range(1, edge_px + 1):
-            np.maximum(shifted[:, :-k], near[:, k:], out=shifted[:, :-k])
-        g = np.maximum(g, np.where(np.isfinite(shifted), shifted - edge_margin_px - gain * cols, -np.inf))
-    if focus_disparity is not None:
-        f = np.asarray(focus_disparity, float)
-        if f.shape != d.shape:
-            raise ValueError(f"focus_disparity must have the disparity's shape {d.shape}, got {f.shape}")
-        g = np.maximum(g, np.where(np.isfinite(f), f * (1.0 - focus_margin) - gain * cols, -np.inf))
-    ahead = np.maximum.accumulate(g[:, ::-1], axis=1)[:, ::-1]
-    beyond = np.full_like(ahead, -np.inf)
-    beyond[:, :-1] = ahead[:, 1:]            # the maximum over columns strictly to the right
-    return np.isfinite(d) & (beyond > d - gain * cols)
-
-
-def _visible_from_home(local_surface: LocalSurface, keep: np.ndarray, *, edge_px: int) -> np.ndarray:
-    """``keep`` less the pixels hidden from the home origin (:func:`hidden_from_home`)."""
-    if local_surface.rectification is not None:
-        raise ValueError("home_visibility needs the parallel pair (vergence_reset=True): on a rectified verged pair "
-                         "the home origin does not lie on the baseline")
-    origin = transform_points(invert_transform(local_surface.left_cam2home), np.zeros(3))
-    disparity = np.where(local_surface.valid, np.asarray(local_surface.disparity, float), np.nan)
-    fine = None if local_surface.grid_left is None else local_surface.grid_left.fine
-    focus = None
-    if fine is not None:
-        focus = fine_prior(fine.depth_m, fine.confidence, fine.cell_windows,
-                           focal_px=focal_length_px(local_surface.state.zoom), baseline_m=BASELINE_M,
-                           image_shape=disparity.shape)
-    return keep & ~hidden_from_home(disparity, origin, focus_disparity=focus, edge_px=edge_px)
-
-
-def reliable_stereo_points(local_surface: LocalSurface, *,
-                           options: MergeFilterOptions | None = None) -> tuple[np.ndarray, np.ndarray]:
+def reliable_stereo_points(local_surface: LocalSurface, *, options: MergeFilterOptions | None = None,
+                           surface_map: SurfaceMap | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stereo pixels safe to merge, and their confidence.
 
     A pixel is dropped when it lies within ``edge_margin_px`` (city-block distance)
@@ -367,8 +248,12 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
     barrel's rim over the wall in a paper-mode patch). Last, a pixel is dropped when the
     census cost of its match, averaged over 9 x 9 pixels, exceeds
     ``max_local_cost_ratio`` times that of the disparities 9 px either side (a wrong
-    surface carried over matches no better than chance). The confidence of a kept pixel
-    is the share of kept pixels in its 5 x 5 neighbourhood (0..1).
+    surface carried over matches no better than chance). With ``home_visibility`` the
+    points home cannot see are dropped too
+    (:func:`vsrlib.observer.estimate.home_visibility.visible_from_home`, and
+    :func:`~vsrlib.observer.estimate.home_visibility.behind_the_map` when a map is
+    given). The confidence of a kept pixel is the share of kept pixels in its 5 x 5
+    neighbourhood (0..1).
 
     Parameters
     ----------
@@ -376,6 +261,9 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
         From :func:`vsrlib.observer.estimate.stereo.estimate_local_surface`.
     options : MergeFilterOptions, optional
         The margins and thresholds (default ``MergeFilterOptions()``).
+    surface_map : SurfaceMap, optional
+        The map the points are about to be merged into; with ``home_visibility`` the
+        points behind a surface it holds are dropped. None skips that test.
 
     Returns
     -------
@@ -397,7 +285,9 @@ def reliable_stereo_points(local_surface: LocalSurface, *,
     if options.max_local_cost_ratio is not None and keep.any():
         keep = _pass_local_cost(local_surface, keep, options.max_local_cost_ratio)
     if options.home_visibility and keep.any():
-        keep = _visible_from_home(local_surface, keep, edge_px=options.edge_margin_px)
+        keep = visible_from_home(local_surface, keep)
+        if surface_map is not None:
+            keep &= ~behind_the_map(surface_map, local_surface.P_home)
     confidence = ndimage.uniform_filter(keep.astype(float), size=5, mode="constant")
     confidence = np.where(keep, np.clip(confidence, 0.0, 1.0), 0.0)
     return keep, confidence
