@@ -51,19 +51,25 @@ HOME_VISIBILITY_EDGE_MARGIN_PX = 3.0
 
 HOME_VISIBILITY_RIM_PX = 16
 """How far (px) left of its matched pixels a near surface may reach (:func:`hidden_from_home`'s
-``edge_px`` in the merge filter): its rim is matched too far right by the far surface's disparity,
-and a line of sight from home just past the matched rim is hidden by the true one. On the
-thin-occluders scene (seed 0, six fixations, full grid) the nearest matched pixel of a pole lay
-6 px right of its true edge, and with 6 px (the merge filter's edge margin) 1 283 kept points were
-hidden from home (ray cast), 238 with 10 px, at 0.5 % of the points kept."""
+``edge_px`` in the merge filter, with a margin of 0.5 px per pixel of it): its rim is matched too
+far right, with the far surface's disparity, and a line of sight from home just past the matched
+rim is hidden by the true one. On the thin-occluders scene a pole's left rim was matched with the
+disparity of the surface behind it 6 to 11 px into the pole (seed 0). The views of its
+twelve-fixation run (seed 0) replayed through the filter leave field gross errors of 0.24 % with
+10 px, 0.16 % with 12, 0.05 % with 16 and 0.02 % with 20, at coverage 0.618, 0.615, 0.610 and
+0.605; the lab's views (seed 0) keep 0.918 to 0.917. 16 is the least of these under the 0.1 % the
+gross errors are held to."""
 
 HOME_VISIBILITY_NEAREST_PERCENTILE = 99.5
-"""The percentile of a view's matched disparities taken as its nearest surface
-(:func:`hidden_from_home`'s ``nearest_px``): a line of sight from home that leaves the left image on
-the right before it comes that near cannot be checked, and its point is dropped."""
+"""The percentile of the matched disparities round a row taken as its nearest surface
+(:func:`nearest_by_rows`, :func:`hidden_from_home`'s ``nearest_px``): a line of sight from home that
+leaves the left image on the right before it comes that near cannot be checked, and its point is
+dropped."""
 
 HOME_VISIBILITY_BAND_ROWS = 32
-"""Rows above and below a row whose matched disparities give its nearest surface (:func:`nearest_by_rows`)."""
+"""Rows above and below a row whose matched disparities give its nearest surface (:func:`nearest_by_rows`).
+The whole view's nearest surface instead (the lab's table edge below the barrel) cost the lab's
+replayed map (seed 0, twelve fixations) 1.3 points of coverage, the band 0.1."""
 
 HOME_VISIBILITY_FOCUS_MARGIN = 0.1
 """Relative disparity by which a surface ranged by focus alone must stand in front of a line of
@@ -88,8 +94,10 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
     ``d_P + 2 (u - u_P) + margin_px``: that surface lies in front of the line of sight.
     One pass per row: the running maximum, from the right, of ``d_u - 2 u``. The test is
     conservative: a line of sight that passes *behind* a near surface, as the left camera
-    sees it, counts as blocked (how deep the surface reaches, no camera saw); on the
-    thin-occluders scene about a third of the points it drops were visible from home.
+    sees it, counts as blocked (how deep the surface reaches, no camera saw); on a view of
+    the thin-occluders scene about a third of the points it drops with its defaults were
+    visible from home (0.73 with the merge filter's rim and ``nearest_px``, which drop
+    every point hidden there).
 
     Parameters
     ----------
@@ -113,12 +121,13 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
         Relative disparity margin of the focus evidence.
     edge_px : int, px
         A near surface's left edge is matched up to this many pixels too far right (the
-        far surface's disparity carried onto its rim): each matched disparity also blocks
-        from the ``edge_px`` pixels on its left, by ``edge_margin_px``. The merge filter
-        passes its ``edge_margin_px``; 0 turns this off.
+        far surface's disparity carried onto its rim): each blocker (a matched disparity
+        or the focus evidence) also blocks from the ``edge_px`` pixels on its left, by
+        ``edge_margin_px`` less. The merge filter passes :data:`HOME_VISIBILITY_RIM_PX`;
+        0 turns this off.
     edge_margin_px : float, px
-    nearest_px : float, px, optional
-        The disparity of the nearest surface the view may hold. A line of sight from home
+    nearest_px : float or (H,) float ndarray, px, optional
+        The disparity of the nearest surface the view may hold (per row, NaN: no bound). A line of sight from home
         reaches the right edge of the left image before it comes nearer than that when
         ``u_P + (nearest_px - d_P) / 2 > W - 1``: past the edge no pixel shows what lies on
         it (a pole just outside the image), so the point counts as hidden. None (the
