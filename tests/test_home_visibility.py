@@ -143,6 +143,8 @@ def test_focus_evidence_hides_only_with_its_margin():
 def test_hidden_from_home_rejects_bad_input():
     with pytest.raises(ValueError, match="baseline"):
         hidden_from_home(np.ones((2, 2)), (0.14, 0.0, 0.1))
+    with pytest.raises(ValueError, match="nearest_px must be a number or one per row"):
+        hidden_from_home(np.ones((2, 2)), HOME_LEFT, nearest_px=np.ones(3))
     with pytest.raises(ValueError, match="focus_disparity must have"):
         hidden_from_home(np.ones((2, 2)), HOME_LEFT, focus_disparity=np.ones((3, 2)))
     with pytest.raises(ValueError, match="home_visibility must be True or False"):

@@ -175,6 +175,9 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
     beyond[:, :-1] = ahead[:, 1:]            # the maximum over columns strictly to the right
     hidden = np.isfinite(d) & (beyond > d - gain * cols)
     if nearest_px is not None:
+        if np.ndim(nearest_px) and np.shape(nearest_px) != d.shape[:1]:
+            raise ValueError(f"nearest_px must be a number or one per row, shape {d.shape[:1]}, "
+                             f"got shape {np.shape(nearest_px)}")
         nearest = np.broadcast_to(np.asarray(nearest_px, float).reshape(-1, 1) if np.ndim(nearest_px) else
                                   float(nearest_px), d.shape)
         with np.errstate(invalid="ignore"):
@@ -190,9 +193,10 @@ def nearest_by_rows(disparity: np.ndarray, *, band: int = HOME_VISIBILITY_BAND_R
     ----------
     disparity : (H, W) float ndarray, px
         NaN where no match.
-    band : int, px
+    band : int, rows
         Rows within ``band`` above and below count (blocks of 16 rows share a value).
     percentile : float
+        0..100.
 
     Returns
     -------
@@ -213,8 +217,10 @@ def nearest_by_rows(disparity: np.ndarray, *, band: int = HOME_VISIBILITY_BAND_R
 def visible_from_home(local_surface: LocalSurface, keep: np.ndarray) -> np.ndarray:
     """``keep`` less the pixels hidden from the home origin (:func:`hidden_from_home`).
 
-    Every match the matcher accepted blocks, with a rim of :data:`HOME_VISIBILITY_RIM_PX`; the
-    view's nearest surface is the :data:`HOME_VISIBILITY_NEAREST_PERCENTILE` percentile of them.
+    Every match the matcher accepted blocks, and so does the fine focus lattice's evidence,
+    each with a rim of :data:`HOME_VISIBILITY_RIM_PX`; each row's nearest surface is the
+    :data:`HOME_VISIBILITY_NEAREST_PERCENTILE` percentile of the matches within
+    :data:`HOME_VISIBILITY_BAND_ROWS` rows of it (:func:`nearest_by_rows`).
     """
     if local_surface.rectification is not None:
         raise ValueError("home_visibility needs the parallel pair (vergence_reset=True): on a rectified verged pair "
@@ -240,8 +246,9 @@ def behind_the_map(surface_map: SurfaceMap, P_home) -> np.ndarray:
     surface an earlier view mapped. Under the default merge such a point's patch replaces
     the cell when its summed confidence is larger, and the wall a camera beside home sees
     past a pole outweighs the pole's few points: on the thin-occluders scene (seed 2,
-    twelve fixations, visibility = home) 526 of the map's 1 569 gross cells had held the
-    pole within 1 % before a later view's wall replaced it.
+    twelve fixations, visibility = home with the rest of the filter but not this test) 526
+    of the map's 1 569 gross cells had held the pole within 1 % before a later view's wall
+    replaced it.
 
     Parameters
     ----------
