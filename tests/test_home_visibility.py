@@ -271,3 +271,23 @@ def test_behind_the_map_is_what_lies_farther_than_a_mapped_surface():
         behind_the_map(surface_map, np.ones((4, 2)))
     with pytest.raises(TypeError, match="surface_map must be a SurfaceMap"):
         behind_the_map(None, points)
+
+
+def test_the_six_fixation_map_of_thin_occluders_as_home_sees_it(calibration):
+    # the sweep's visibility = home loop (full grid, continuation, fine lattice, the filter), scored
+    # by truth: before the rim of 16 px, the right edge's strip and behind_the_map, the six-fixation
+    # map had 0.86 % gross errors (the sweep's median); measured here (seed 0, the quick calibration)
+    # 0.002 % gross, 0.049 % mean error, coverage 0.536
+    from vsrlib.evaluate.reconstruction import reconstruction_metrics
+    from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
+    from vsrlib.observer.loop import reconstruct
+
+    world = VirtualHead(load_scene(REPO / "scenes" / "thin_occluders.toml"), seed=0)
+    run = reconstruct(world.device, calibration, fixations=6, mode="full_grid", progress=False,
+                      stereo_options={"vergence_reset": True, "continuation": CONTINUATION_PLANES,
+                                      "fine_grid": FINE_GRID},
+                      merge_filter=MergeFilterOptions(home_visibility=True))
+    metrics = reconstruction_metrics(world, run)
+    assert metrics["field_gross_error_fraction"] < 0.0005
+    assert metrics["field_mean_abs_rel_error"] < 0.001
+    assert metrics["coverage"] > 0.45
