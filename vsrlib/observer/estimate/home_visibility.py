@@ -80,7 +80,7 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
                      margin_px: float = HOME_VISIBILITY_MARGIN_PX, focus_disparity=None,
                      focus_margin: float = HOME_VISIBILITY_FOCUS_MARGIN, edge_px: int = 6,
                      edge_margin_px: float = HOME_VISIBILITY_EDGE_MARGIN_PX,
-                     nearest_px: float | None = None) -> np.ndarray:
+                     nearest_px: float | np.ndarray | None = None) -> np.ndarray:
     """Left-image pixels whose point the home origin does not see: a nearer matched surface is in the way.
 
     The map holds, per direction about the home origin, the nearest surface (a range
@@ -127,8 +127,8 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
         0 turns this off.
     edge_margin_px : float, px
     nearest_px : float or (H,) float ndarray, px, optional
-        The disparity of the nearest surface the view may hold (per row, NaN: no bound). A line of sight from home
-        reaches the right edge of the left image before it comes nearer than that when
+        The disparity of the nearest surface the view may hold (per row, NaN: no bound). A
+        line of sight from home reaches the right edge of the left image before it comes nearer than that when
         ``u_P + (nearest_px - d_P) / 2 > W - 1``: past the edge no pixel shows what lies on
         it (a pole just outside the image), so the point counts as hidden. None (the
         default) counts such lines of sight as free.
@@ -178,8 +178,8 @@ def hidden_from_home(disparity: np.ndarray, origin_left, *, baseline_m: float = 
         if np.ndim(nearest_px) and np.shape(nearest_px) != d.shape[:1]:
             raise ValueError(f"nearest_px must be a number or one per row, shape {d.shape[:1]}, "
                              f"got shape {np.shape(nearest_px)}")
-        nearest = np.broadcast_to(np.asarray(nearest_px, float).reshape(-1, 1) if np.ndim(nearest_px) else
-                                  float(nearest_px), d.shape)
+        nearest = np.asarray(nearest_px, float)
+        nearest = nearest[:, None] if nearest.ndim else nearest     # one per row, along the columns
         with np.errstate(invalid="ignore"):
             hidden |= np.isfinite(d) & (cols + (nearest - d) / gain > d.shape[1] - 1)
     return hidden
