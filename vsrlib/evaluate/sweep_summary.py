@@ -55,7 +55,7 @@ _PARAMETERS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "qu
 """The parameter columns every sweep table has (the variants came later: :func:`tidy_table` fills them)."""
 VARIANT_DEFAULTS = {"stereo": "reset", "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
                     "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0,
-                    "monocular_zoom": 105.0}
+                    "monocular_zoom": 105.0, "near": "none"}
 """The reconstruct stage's variant parameters, added to the sweep after its first rows, and
 their paper values: a table without one of them ran the paper's version. (The sweep's own
 defaults, ``vsrlib.study.sweep_config.STAGE_PARAMETERS``, are the same: evaluation may not
@@ -178,7 +178,8 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
                 estimation: str | None = "two_step", fusion: str | None = "confidence",
                 continuation: str | None = "none", after_failure: str | None = "leave",
                 scan: str | None = ABLATION_SCAN_DEFAULT, visibility: str | None = "none",
-                monocular: int | None = 0, monocular_zoom: float | None = 105.0) -> pd.DataFrame:
+                monocular: int | None = 0, monocular_zoom: float | None = 105.0,
+                near: str | None = "none") -> pd.DataFrame:
     """The rows of one stage, optionally of one scene (by name or path), mode, noise and fixation count.
 
     Parameters
@@ -218,6 +219,9 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
     monocular_zoom : float or None
         The focal length of those views, mm (default 105, the rows' before it was a
         parameter); None keeps all.
+    near : {'none', 'stereo'} or None
+        How a fixation target nearer than the lenses focus is fixated: not (default, the
+        paper's fixation) or by stereo and vergence; None keeps both.
     scan : {'paper', 'full'} or None
         The ablation stage's scan (default the paper-mode run's head states); None keeps
         both. Other stages ignore it.
@@ -237,7 +241,7 @@ def select_rows(table: pd.DataFrame, *, stage: str, scene=None, mode=None, noise
         for name, value in (("stereo", stereo), ("targets", targets), ("estimation", estimation),
                             ("fusion", fusion), ("continuation", continuation), ("after_failure", after_failure),
                             ("visibility", visibility), ("monocular", monocular),
-                            ("monocular_zoom", monocular_zoom)):
+                            ("monocular_zoom", monocular_zoom), ("near", near)):
             if value is not None and name in rows.columns:
                 rows = rows[rows[name] == value]
     if stage == "ablation" and scan is not None and "scan" in rows.columns:

@@ -28,6 +28,7 @@ product of its lists::
     visibility = ["none", "home"]          # the map's points as merged, or only those home sees (fine focus lattice)
     monocular = [0, 8]                     # after the fixations, views of the map's holes by focus
     monocular_zoom = [105.0, 35.0]         # the views' focal length, mm (17.5..105)
+    near = ["none", "stereo"]              # a surface nearer than the lens focuses: not fixated, or by stereo
 
 A parameter a stage does not take is an error that names it; one the block leaves out
 takes the stage's default (:data:`STAGE_PARAMETERS`). Relative paths are taken from the
@@ -54,7 +55,7 @@ from vsrlib.common.head import ZOOM_MAX_M, ZOOM_MIN_M
 
 __all__ = ["PARAMETER_COLUMNS", "STAGE_PARAMETERS", "STAGE_VERSION", "LATER_PARAMETERS", "STEREO_PAIRS",
            "TARGET_CRITERIA", "CONTINUATIONS", "AFTER_FAILURE", "SCANS", "VISIBILITIES", "MONOCULAR_MAX",
-           "MONOCULAR_ZOOM_DEFAULT_MM",
+           "MONOCULAR_ZOOM_DEFAULT_MM", "NEAR_FIXATIONS",
            "SweepConfigError", "SweepConfig",
            "load_sweep_config", "expand_block", "task_id", "complete_task"]
 
@@ -63,7 +64,7 @@ STAGE_VERSION = 1
 
 PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma", "quick", "stereo", "targets",
                      "estimation", "fusion", "continuation", "after_failure", "scan", "visibility", "monocular",
-                     "monocular_zoom")
+                     "monocular_zoom", "near")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
 STEREO_PAIRS = ("reset", "verged")
@@ -102,6 +103,11 @@ merge), or only those the home origin sees, the map's own viewpoint ("home":
 hypothesis (``estimate_local_surface(fine_grid=FINE_GRID)``), which ranges thin surfaces and so
 says what they hide."""
 
+NEAR_FIXATIONS = ("none", "stereo")
+"""Values of ``near``: a fixation target nearer than the lenses focus (about 1 m) fails as in
+the paper ("none"), or is ranged by stereo at 17.5 mm and fixated by vergence ("stereo":
+``fixate(near_fixation=True)``, :mod:`vsrlib.observer.fixate.near`)."""
+
 MONOCULAR_MAX = 64
 """Most views of ``monocular``: after the loop's fixations, that many views of the map's holes by
 monocular focus at ``monocular_zoom`` (:func:`vsrlib.observer.fill.fill_by_monocular_focus`); 0, the default,
@@ -120,13 +126,13 @@ STAGE_PARAMETERS = {
     "reconstruct": {**_COMMON, "scene": "scenes/lab.toml", "mode": "paper", "fixations": 6, "stereo": "reset",
                     "targets": "geometry", "estimation": "two_step", "fusion": "confidence",
                     "continuation": "none", "after_failure": "leave", "visibility": "none", "monocular": 0,
-                    "monocular_zoom": MONOCULAR_ZOOM_DEFAULT_MM},
+                    "monocular_zoom": MONOCULAR_ZOOM_DEFAULT_MM, "near": "none"},
     "ablation": {**_COMMON, "scene": "scenes/lab.toml", "fixations": 6, "scan": "paper"},
 }
 """Each stage's parameters and their defaults."""
 
 LATER_PARAMETERS = ("stereo", "targets", "estimation", "fusion", "continuation", "after_failure", "scan",
-                    "visibility", "monocular", "monocular_zoom")
+                    "visibility", "monocular", "monocular_zoom", "near")
 """Parameters added after sweeps had been run: at their stage's default they are left out of
 a task's identity (:func:`task_id`), so the rows computed before they existed stay valid,
 and :func:`complete_task` fills them into those rows' tasks."""
@@ -240,6 +246,8 @@ def _check_value(name: str, value, where: str):
         _fail(where, f"scan must be one of {list(SCANS)}, got {value!r}")
     if name == "visibility" and value not in VISIBILITIES:
         _fail(where, f"visibility must be one of {list(VISIBILITIES)}, got {value!r}")
+    if name == "near" and value not in NEAR_FIXATIONS:
+        _fail(where, f"near must be one of {list(NEAR_FIXATIONS)}, got {value!r}")
     if name == "monocular" and not (integer and 0 <= value <= MONOCULAR_MAX):
         _fail(where, f"monocular must be a number of views, an integer in 0..{MONOCULAR_MAX}, got {value!r}")
     if name == "monocular_zoom":

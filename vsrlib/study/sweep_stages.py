@@ -31,7 +31,9 @@ so a row's names are the notebook's ``metrics.json`` names:
   :func:`vsrlib.observer.fill.fill_by_monocular_focus`, 2 at most in a quick task), at the focal
   length ``monocular_zoom`` (mm; 105, the longest, unless the row says otherwise), the row's
   map figures then those of the filled map and ``monocular.*`` what the views cost and added
-  (:func:`vsrlib.evaluate.monocular.filled_reconstruction_metrics`).
+  (:func:`vsrlib.evaluate.monocular.filled_reconstruction_metrics`); its ``near`` parameter
+  ``none`` (a target nearer than the lenses focus fails, the paper's fixation) or ``stereo``
+  (ranged by stereo at 17.5 mm and fixated by vergence: :mod:`vsrlib.observer.fixate.near`).
 * ``ablation`` (notebook 07): every single cue beside the integrated maps, and the abstract's
   claim for each (:func:`vsrlib.evaluate.ablation.ablation_claim`); its ``scan`` parameter
   ``paper`` (the cues revisit the paper-mode run's head states; paper and full-grid maps) or
@@ -177,8 +179,11 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     home = task.get("visibility") == "home"
     if home:
         stereo_options["fine_grid"] = FINE_GRID
+    # recorded in the run's parameters only when set: the rows before the option stay as they were
+    fixation_options = {"near_fixation": True} if task.get("near") == "stereo" else None
     run = reconstruct(world.device, calibration, fixations=fixations, mode=task["mode"],
                       weights=TargetWeights(k5=k5, k6=k6), stereo_options=stereo_options, selection=selection,
+                      fixation_options=fixation_options,
                       merge_filter=MergeFilterOptions(home_visibility=home),
                       estimation=task.get("estimation") or "two_step", fusion=task.get("fusion") or "confidence",
                       progress=False)

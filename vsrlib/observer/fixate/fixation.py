@@ -42,6 +42,7 @@ from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.focus_search import search_focus
 from vsrlib.observer.cues.registration import NCC_WINDOW_PX, NCCCurve, ncc_window, register_vergence
 from vsrlib.observer.cues.vergence import aim_at, axis_point, optic_point, vergence_point, vergence_ranges
+from vsrlib.observer.fixate.near import NEAR_ZOOM_M, nearer_than_focus, range_left_centre
 from vsrlib.observer.fixate.record import FixationAttempt, FixationRecord, Occlusion, RangeEstimate
 
 __all__ = [
@@ -141,7 +142,8 @@ def measure_attempt(device, target_home, calibration, *, index: int = 1, agreeme
     device.move(**aim.command())  # 2.1: aim both cameras at the target
     state = device.state
     tol_rms = _rms(calibration, state.zoom)
-    focus_ranges, records = _focus_ranges(device, state, calibration, index=index, focus_options=focus_options)
+    focus_ranges, records, near = _focus_ranges(device, state, calibration, index=index,
+                                                focus_options=focus_options)
     v_left, v_right = vergence_ranges(state)
     V = vergence_point(state)
     records += [RangeEstimate(index, "attempt", "vergence", "left", v_left, V),
@@ -155,19 +157,22 @@ def measure_attempt(device, target_home, calibration, *, index: int = 1, agreeme
         vergence_range_left=v_left, vergence_range_right=v_right,
         agree_left=ranges_agree(focus_ranges["left"], v_left, agreement=agreement, rms_residual_m=tol_rms),
         agree_right=ranges_agree(focus_ranges["right"], v_right, agreement=agreement, rms_residual_m=tol_rms),
-        tolerance=tol, frames=device.frames_grabbed - frames0)
+        tolerance=tol, frames=device.frames_grabbed - frames0, nearer_than_focus=near)
 
 
-def _focus_ranges(device, state, calibration, *, index: int, focus_options) -> tuple[dict, list]:
-    """Step 2.2.1: each camera's range along its optical axis by focus, and their estimates."""
-    focus_ranges, records = {}, []
+def _focus_ranges(device, state, calibration, *, index: int, focus_options) -> tuple[dict, list, tuple]:
+    """Step 2.2.1: each camera's range along its optical axis by focus, their estimates, and the
+    cameras whose criterion rose to the nearest focus step (:func:`nearer_than_focus`)."""
+    focus_ranges, records, near = {}, [], []
     for side in SIDES:
         result, depth, frames = _focus(device, side, calibration, dict(focus_options or {}))
         focus_ranges[side] = depth
+        if nearer_than_focus(result):
+            near.append(side)
         P = axis_point(state, side, depth) if math.isfinite(depth) and depth > 0 else None
         records.append(RangeEstimate(index, "attempt", f"focus_{side}", side, depth, P, bool(result.found),
                                      float(result.confidence), frames))
-    return focus_ranges, records
+    return focus_ranges, records, tuple(near)
 
 
 def initial_target_from_left_centre(device, calibration, *, zoom_m: float = FIXATION_ZOOM_M,
@@ -187,12 +192,19 @@ def initial_target_from_left_centre(device, calibration, *, zoom_m: float = FIXA
     estimate : RangeEstimate
         Source ``'focus_left'``, stage ``'initial'``.
     """
+    P, estimate, _ = _initial_target(device, calibration, zoom_m=zoom_m, f_number=f_number,
+                                     focus_options=focus_options)
+    return P, estimate
+
+
+def _initial_target(device, calibration, *, zoom_m, f_number, focus_options):
+    """:func:`initial_target_from_left_centre`, and its FocusResult."""
     device.move(zoom=zoom_m, f_number=f_number)
     result, depth, frames = _focus(device, "left", calibration, dict(focus_options or {}))
     state = device.state
     P = axis_point(state, "left", depth) if math.isfinite(depth) and depth > 0 else None
     return P, RangeEstimate(0, "initial", "focus_left", "left", depth, P, bool(result.found),
-                            float(result.confidence), frames)
+                            float(result.confidence), frames), result
 
 
 def _near(P, others, tol_rel):
@@ -231,7 +243,7 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
            focus_options: dict | None = None, ncc_half_range_steps: int = 8,
            ncc_window_px: int = NCC_WINDOW_PX, ncc_method: str = "ccoeff", min_ncc: float = 0.5,
            final_zoom_m: float = ZOOM_MIN_M, final_f_number: float | None = None,
-           grab_pairs: bool = False, pair_window=None) -> FixationRecord:
+           grab_pairs: bool = False, pair_window=None, near_fixation: bool = False) -> FixationRecord:
     """Exploratory fixation (Section 5, step 2): aim, check by focus, avoid occlusions, register.
 
     1. Zoom both lenses to ``zoom_m`` at ``f_number``; the first target is the given
@@ -252,6 +264,12 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
     4. Return the lenses to ``final_zoom_m`` with each focus motor set, through the
        calibration, to that camera's range to the fixation point, and the aperture to
        ``final_f_number`` (default: the aperture at entry; :func:`_finish`).
+    5. With ``near_fixation`` (an extension): when focus found no peak in either camera
+       and the left camera's criterion rose to the nearest focus step (the surface is
+       nearer than the lens focuses, :func:`vsrlib.observer.fixate.near.nearer_than_focus`),
+       the left image centre is ranged by stereo on one pair at 17.5 mm instead, both
+       cameras are aimed at that point and the centres registered by NCC over vergence
+       steps at 17.5 mm (:func:`_fixate_near`).
 
     Parameters
     ----------
@@ -280,6 +298,9 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
     grab_pairs : bool
         Also grab the fixated pair at full zoom and at the final zoom (Figures 6 and 7)
         into ``record.images``; ``pair_window`` limits them to a window.
+    near_fixation : bool
+        Fixate a surface nearer than the lens focuses by stereo and vergence (step 5);
+        False, the default, is the paper's fixation.
 
     Returns
     -------
@@ -302,7 +323,7 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
     parameters = _check_fixation_options(
         target_home, max_attempts=max_attempts, agreement=agreement, zoom_m=zoom_m, f_number=f_number,
         focus_options=focus_options, ncc_half_range_steps=ncc_half_range_steps, ncc_window_px=ncc_window_px,
-        ncc_method=ncc_method, min_ncc=min_ncc, final_zoom_m=final_zoom_m)
+        ncc_method=ncc_method, min_ncc=min_ncc, final_zoom_m=final_zoom_m, near_fixation=near_fixation)
     initial_state = device.state
     record = FixationRecord(success=False, reason="", initial_state=initial_state, initial_target_home=None,
                             estimates=[], parameters=parameters)
@@ -311,13 +332,22 @@ def fixate(device, target_home, calibration, *, max_attempts: int = 4, agreement
                pair_window=pair_window)
     device.move(zoom=zoom_m, f_number=f_number)
     target = _first_target(run, target_home, zoom_m=zoom_m, f_number=f_number, focus_options=focus_options)
+    ncc = {"half_range_steps": ncc_half_range_steps, "window_px": ncc_window_px, "method": ncc_method,
+           "min_ncc": parameters["min_ncc"]}
     if target is None:
+        if near_fixation and run.start_nearer_than_focus:
+            # aim at the left axis's point at the nearest focus: the near surface is then in both views
+            nearest = run.calibration.at(zoom_m).distance(FOCUS_STEPS)
+            return _fixate_near(run, 0, axis_point(device.state, "left", nearest), **ncc)
         return _finish(run, "the left camera found no focus peak at its centre")
     settled, reason = _explore(run, target, max_attempts=parameters["max_attempts"],
                                agreement=parameters["agreement"], focus_options=focus_options)
     if settled is None:
+        last = record.attempts[-1] if record.attempts else None
+        if near_fixation and last is not None and _too_near_to_focus(last):
+            return _fixate_near(run, last.index, None, **ncc)
         return _finish(run, reason)
-    curve = _register(run, settled, half_range_steps=ncc_half_range_steps, window_px=ncc_window_px,
+    curve = _register(run, settled.index, half_range_steps=ncc_half_range_steps, window_px=ncc_window_px,
                       method=ncc_method)
     record.success, reason = _registration_verdict(record, curve, min_ncc=parameters["min_ncc"])
     return _finish(run, reason, keep_success=True)
@@ -336,10 +366,12 @@ class _Run:
     final_f_number: float
     grab_pairs: bool
     pair_window: object
+    start_nearer_than_focus: bool = False
 
 
 def _check_fixation_options(target_home, *, max_attempts, agreement, zoom_m, f_number, focus_options,
-                            ncc_half_range_steps, ncc_window_px, ncc_method, min_ncc, final_zoom_m) -> dict:
+                            ncc_half_range_steps, ncc_window_px, ncc_method, min_ncc, final_zoom_m,
+                            near_fixation=False) -> dict:
     """Refuse bad :func:`fixate` arguments before anything moves; returns the parameters to record."""
     max_attempts = check_number("max_attempts", max_attempts, integer=True, lo=1, hi=100)
     agreement = check_number("agreement", agreement, lo=0.0, lo_open=True, hi=1.0)
@@ -351,6 +383,8 @@ def _check_fixation_options(target_home, *, max_attempts, agreement, zoom_m, f_n
     ncc_window("ncc_window_px", ncc_window_px)
     if ncc_method not in ("ccoeff", "ccorr"):
         raise ValueError(f"ncc_method must be 'ccoeff' or 'ccorr', got {ncc_method!r}")
+    if not isinstance(near_fixation, (bool, np.bool_)):
+        raise TypeError(f"near_fixation must be True or False, got {near_fixation!r}")
     if focus_options is not None and not isinstance(focus_options, dict):
         raise TypeError(f"focus_options must be a dict of search_focus options, got {type(focus_options).__name__}")
     if isinstance(target_home, str):
@@ -363,16 +397,18 @@ def _check_fixation_options(target_home, *, max_attempts, agreement, zoom_m, f_n
     return {"max_attempts": max_attempts, "agreement": agreement, "zoom_m": zoom_m, "f_number": f_number,
             "focus_options": {k: (list(v) if isinstance(v, tuple) else v) for k, v in (focus_options or {}).items()},
             "ncc_half_range_steps": ncc_half_range_steps, "ncc_window_px": ncc_window_px,
-            "ncc_method": ncc_method, "min_ncc": min_ncc, "final_zoom_m": final_zoom_m, "start": start_mode}
+            "ncc_method": ncc_method, "min_ncc": min_ncc, "final_zoom_m": final_zoom_m, "start": start_mode,
+            "near_fixation": bool(near_fixation)}
 
 
 def _first_target(run: _Run, target_home, *, zoom_m: float, f_number: float, focus_options) -> np.ndarray | None:
     """The first target: the given point, or the left image centre located by focus (None: no peak)."""
     if isinstance(target_home, str):  # 'left_centre', the paper's start (6.3)
-        target, initial = initial_target_from_left_centre(run.device, run.calibration, zoom_m=zoom_m,
-                                                          f_number=f_number, focus_options=focus_options)
+        target, initial, result = _initial_target(run.device, run.calibration, zoom_m=zoom_m, f_number=f_number,
+                                                  focus_options=focus_options)
         run.record.estimates.append(initial)
         if target is None:
+            run.start_nearer_than_focus = nearer_than_focus(result)
             return None
     else:
         target = np.asarray(target_home, float)
@@ -408,8 +444,7 @@ def _explore(run: _Run, target, *, max_attempts: int, agreement: float,
     return None, f"focus and vergence ranges did not agree in {max_attempts} attempt(s)"
 
 
-def _register(run: _Run, settled: FixationAttempt, *, half_range_steps: int, window_px: int,
-              method: str) -> NCCCurve:
+def _register(run: _Run, index: int, *, half_range_steps: int, window_px: int, method: str) -> NCCCurve:
     """Step 2.3: vary the vergence to register the image centres; the fixation point and ranges.
 
     The fixation point is the point of vergence at the registered sub-step vergence; its
@@ -426,11 +461,47 @@ def _register(run: _Run, settled: FixationAttempt, *, half_range_steps: int, win
     record.fixation_range_left = float(np.linalg.norm(F - optic_point(state, "left")))
     record.fixation_range_right = float(np.linalg.norm(F - optic_point(state, "right")))
     for side, r in (("left", record.fixation_range_left), ("right", record.fixation_range_right)):
-        record.estimates.append(RangeEstimate(settled.index, "registered", "vergence", side, r, F, True,
+        record.estimates.append(RangeEstimate(index, "registered", "vergence", side, r, F, True,
                                               curve.best_score, curve.frames if side == "left" else 0))
     if run.grab_pairs:
         record.images["full_zoom"] = device.grab_pair(run.pair_window)
     return curve
+
+
+def _too_near_to_focus(attempt: FixationAttempt) -> bool:
+    """Neither camera found a focus peak and the left one's criterion rose to the nearest step."""
+    no_peak = not (math.isfinite(attempt.focus_range_left) or math.isfinite(attempt.focus_range_right))
+    return no_peak and "left" in attempt.nearer_than_focus
+
+
+def _fixate_near(run: _Run, index: int, aim_point, *, half_range_steps: int, window_px: int, method: str,
+                 min_ncc: float) -> FixationRecord:
+    """Step 5 of :func:`fixate`: a surface nearer than the lens focuses, by stereo and vergence.
+
+    The lenses go to 17.5 mm focused at their nearest (``aim_point``, if given, is aimed at
+    first); :func:`vsrlib.observer.fixate.near.range_left_centre` ranges the left image
+    centre by stereo; both cameras are aimed at that point and registered by NCC over
+    vergence steps at 17.5 mm, where the surface is sharp (at 105 mm, focused at 1 m, a
+    surface at 0.8 m blurs by some 50 px).
+    """
+    device, record = run.device, run.record
+    commands = {"zoom": NEAR_ZOOM_M, "focus": FOCUS_STEPS}
+    try:
+        if aim_point is not None:
+            commands.update(aim_at(aim_point).command())
+        device.move(**commands)
+        match = range_left_centre(device, window_px=window_px, min_score=min_ncc)
+        record.estimates.append(RangeEstimate(index, "near", "stereo_left", "left", match.range_m, match.point_home,
+                                              match.point_home is not None, match.score, match.frames))
+        if match.point_home is None:
+            return _finish(run, f"nearer than the lens focuses; {match.reason}")
+        device.move(**aim_at(match.point_home).command())
+    except MotorLimitError as e:
+        return _finish(run, f"nearer than the lens focuses; past the travel limits: {e}")
+    curve = _register(run, index, half_range_steps=half_range_steps, window_px=window_px, method=method)
+    record.success, reason = _registration_verdict(record, curve, min_ncc=min_ncc)
+    how = "ranged by stereo at 17.5 mm, registered by vergence"
+    return _finish(run, f"nearer than the lens focuses, {how}: {reason}", keep_success=True)
 
 
 def _registration_verdict(record: FixationRecord, curve: NCCCurve, *, min_ncc: float) -> tuple[bool, str]:

@@ -128,6 +128,10 @@ class FixationAttempt:
         What the system did next.
     frames : int
         Frames grabbed in this attempt.
+    nearer_than_focus : tuple of str
+        The cameras whose focus criterion rose to the nearest focus step without a peak:
+        their image centre is nearer than the lens focuses
+        (:func:`vsrlib.observer.fixate.near.nearer_than_focus`).
     """
 
     index: int
@@ -142,6 +146,7 @@ class FixationAttempt:
     tolerance: float
     action: str = ""
     frames: int = 0
+    nearer_than_focus: tuple = ()
 
     @property
     def agreement(self) -> bool:
@@ -187,7 +192,8 @@ class FixationAttempt:
                 "vergence_range_left": _num(self.vergence_range_left),
                 "vergence_range_right": _num(self.vergence_range_right),
                 "agree_left": bool(self.agree_left), "agree_right": bool(self.agree_right),
-                "tolerance": float(self.tolerance), "action": self.action, "frames": int(self.frames)}
+                "tolerance": float(self.tolerance), "action": self.action, "frames": int(self.frames),
+                "nearer_than_focus": list(self.nearer_than_focus)}
 
     @classmethod
     def from_dict(cls, d: dict) -> "FixationAttempt":
@@ -195,7 +201,7 @@ class FixationAttempt:
                    _unnum(d["focus_range_left"]), _unnum(d["focus_range_right"]),
                    _unnum(d["vergence_range_left"]), _unnum(d["vergence_range_right"]),
                    bool(d["agree_left"]), bool(d["agree_right"]), float(d["tolerance"]), d.get("action", ""),
-                   int(d.get("frames", 0)))
+                   int(d.get("frames", 0)), tuple(d.get("nearer_than_focus", ())))
 
 
 @dataclass
