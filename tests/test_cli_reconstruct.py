@@ -12,7 +12,8 @@ from vsrlib.observer.map.io import load_map
 
 OPTIONS = ("--scene", "--fixations", "--out", "--mode", "--seed", "--calibration", "--k1", "--k2", "--k3",
            "--k4", "--k5", "--k6", "--verged", "--joint", "--fusion", "--continuation", "--retry-after-failure",
-           "--step-deg", "--quick", "--no-progress", "--home-visibility", "--monocular", "--monocular-zoom")
+           "--step-deg", "--quick", "--no-progress", "--home-visibility", "--monocular", "--monocular-zoom",
+           "--near-fixation")
 
 
 def test_help_documents_every_option(capsys):
@@ -166,3 +167,25 @@ def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, 
     assert cli.main(["--out", str(tmp_path / "run"), "--home-visibility", "--verged"]) == 2
     assert "--home-visibility needs the parallel pair" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_near_fixation_reaches_the_fixation(tmp_path, monkeypatch):
+    """--near-fixation gives every fixation near_fixation=True (the sweep's near = stereo); without it the
+    loop gets no fixation options (the paper's fixation)."""
+    from vsrlib.observer import loop
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_reconstruct(device, calibration, **options):
+        seen.append(options)
+        raise Stop
+
+    monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
+    for flag in ([], ["--near-fixation"]):
+        with pytest.raises(Stop):
+            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(cli.DEFAULT_CALIBRATION),
+                      "--no-progress", *flag])
+    assert seen[0]["fixation_options"] is None and seen[1]["fixation_options"] == {"near_fixation": True}

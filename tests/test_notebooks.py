@@ -121,6 +121,17 @@ monocular_zoom = [105.0, 35.0]
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+after_failure = "retry_registration"
+visibility = ["none", "home"]
+near = "stereo"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -150,7 +161,8 @@ def quick_sweep(tmp_path_factory):
     one-fixation reconstructions of the lab (2 seeds, both modes; noise 0 and 2; one each with verged stereo,
     image-structure targets and the joint criterion; with surface continuation, one and two fixations, the two
     with both rules after a failure: 08's fixation budget; each also with visibility = home; the two-fixation
-    one retrying after a failed registration also with two monocular views, at 105 and at 35 mm) and of the lab
+    one retrying after a failed registration also with two monocular views, at 105 and at 35 mm, and with near =
+    stereo) and of the lab
     without its barrel,
     and one-fixation ablations of the lab (on paper mode's scan and on the full mode's own)."""
     folder = tmp_path_factory.mktemp("sweep")
@@ -553,6 +565,7 @@ def test_08_robustness(quick_results, quick_sweep):
     _check_budget(m, raw, quick_results / "08_robustness")
     _check_visibility(m, raw, quick_results / "08_robustness")
     _check_monocular(m, raw, quick_results / "08_robustness")
+    _check_near(m, raw, quick_results / "08_robustness")
 
 
 def _check_budget(m, raw, out):
@@ -616,6 +629,23 @@ def _check_visibility(m, raw, out):
         assert (out / f"visibility_{loop}.png").is_file()
     table = pd.read_csv(out / "visibility_summary.csv")
     assert set(table["visibility"]) == {"none", "home"} and set(table["fixations"]) == {1, 2}
+
+
+def _check_near(m, raw, out):
+    """08's near section on the quick sweep: the lab's two-fixation loop with near = stereo. Nothing in the lab
+    is nearer than the lenses focus (its nearest surface is 2.0 m away), so by truth the runs are the same."""
+    import pandas as pd
+
+    for visibility in ("none", "home"):
+        lab = m["near"]["by_scene"][visibility]["lab"]
+        assert lab["stereo"]["seeds"] == lab["none"]["seeds"] == 1
+        assert lab["stereo"]["coverage"] == lab["none"]["coverage"] > 0.1
+        assert lab["stereo"]["frames_change"] == 0
+    assert m["near"]["home_coverage_gain_min"] == 0.0
+    stereo = raw[(raw["stage"] == "reconstruct") & (raw["near"] == "stereo")]
+    assert len(stereo) == 2 and set(stereo["visibility"]) == {"none", "home"}
+    table = pd.read_csv(out / "near_summary.csv")
+    assert set(table["near"]) == {"none", "stereo"} and (out / "near_fixation.png").is_file()
 
 
 def _check_monocular(m, raw, out):

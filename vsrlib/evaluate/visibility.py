@@ -20,17 +20,16 @@ References
 
 from __future__ import annotations
 
-import numpy as np
 import pandas as pd
 
-from vsrlib.evaluate.sweep_summary import _median, _plain_number, select_rows, tidy_table
+from vsrlib.evaluate.sweep_summary import _plain_number
+from vsrlib.evaluate.variant_pairs import PAIR_FIGURES, paired_rows, paired_summary
 
 __all__ = ["VISIBILITY_FIGURES", "visibility_rows", "visibility_summary", "visibility_metrics"]
 
-VISIBILITY_FIGURES = ("coverage", "field_mean_abs_rel_error", "field_gross_error_fraction", "mapped_fraction",
-                      "frames", "fixations_run")
-"""The figures of each run compared (coverage: share of the field within 1 % of the true range;
-the errors over the mapped share of the field, ``mapped_fraction``)."""
+VISIBILITY_FIGURES = PAIR_FIGURES
+"""The figures of each run compared (:data:`vsrlib.evaluate.variant_pairs.PAIR_FIGURES`)."""
+VISIBILITIES = ("none", "home")
 
 
 def visibility_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", continuation: str = "planes",
@@ -56,23 +55,11 @@ def visibility_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_gr
     pandas.DataFrame
         ``scene``, ``seed``, and for each of :data:`VISIBILITY_FIGURES` its ``<figure>_none``
         and ``<figure>_home``: one row per scene and seed that has both; empty (with these
-        columns) when the table has no ``home`` row of this loop.
+        columns) when the table has no ``home`` row of this loop
+        (:func:`vsrlib.evaluate.variant_pairs.paired_rows`).
     """
-    if isinstance(fixations, bool) or not isinstance(fixations, (int, np.integer)) or fixations < 1:
-        raise ValueError(f"fixations must be a fixation count >= 1, got {fixations!r}")
-    tidy = tidy_table(table)
-    parts = {}
-    for value in ("none", "home"):
-        rows = select_rows(tidy, stage="reconstruct", mode=mode, noise_sigma=noise_sigma, quick=quick,
-                           continuation=continuation, after_failure=after_failure, visibility=value)
-        rows = rows[rows["fixations"] == fixations]
-        frame = pd.DataFrame({"scene": rows["scene_name"], "seed": rows["seed"].astype(int)})
-        for figure in VISIBILITY_FIGURES:
-            frame[f"{figure}_{value}"] = pd.to_numeric(rows[figure], errors="coerce") if figure in rows else np.nan
-        parts[value] = frame
-    columns = ["scene", "seed"] + [f"{f}_{v}" for f in VISIBILITY_FIGURES for v in ("none", "home")]
-    paired = parts["home"].merge(parts["none"], on=["scene", "seed"], how="inner", sort=False)
-    return paired.reindex(columns=columns).reset_index(drop=True)
+    return paired_rows(table, "visibility", VISIBILITIES, fixations=fixations, mode=mode, continuation=continuation,
+                       after_failure=after_failure, noise_sigma=noise_sigma, quick=quick)
 
 
 def visibility_summary(rows: pd.DataFrame) -> pd.DataFrame:
@@ -85,33 +72,10 @@ def visibility_summary(rows: pd.DataFrame) -> pd.DataFrame:
         (lowest coverage, highest error) of coverage and of both errors, the median
         ``mapped_fraction`` and ``frames``; on the home rows, ``gross_no_worse`` and
         ``coverage_no_worse`` (seeds on which home's figure was at least as good as the same
-        seed's without) and ``frames_change`` (median over seeds of the frames' difference).
+        seed's without) and ``frames_change`` (median over seeds of the frames' difference)
+        (:func:`vsrlib.evaluate.variant_pairs.paired_summary`).
     """
-    records = []
-    for scene in dict.fromkeys(rows["scene"]):
-        group = rows[rows["scene"] == scene]
-        for value in ("none", "home"):
-            cov = group[f"coverage_{value}"].to_numpy(float)
-            mae = group[f"field_mean_abs_rel_error_{value}"].to_numpy(float)
-            gross = group[f"field_gross_error_fraction_{value}"].to_numpy(float)
-            record = {"scene": scene, "visibility": value, "seeds": int(len(group)),
-                      "coverage": _median(cov), "coverage_worst": float(np.nanmin(cov)),
-                      "field_mean_abs_rel_error": _median(mae), "field_mean_abs_rel_error_worst": float(np.nanmax(mae)),
-                      "field_gross_error_fraction": _median(gross),
-                      "field_gross_error_fraction_worst": float(np.nanmax(gross)),
-                      "mapped_fraction": _median(group[f"mapped_fraction_{value}"].to_numpy(float)),
-                      "frames": _median(group[f"frames_{value}"].to_numpy(float))}
-            if value == "home":
-                gross_none = group["field_gross_error_fraction_none"].to_numpy(float)
-                record["gross_no_worse"] = int(np.sum(gross <= gross_none))
-                record["coverage_no_worse"] = int(np.sum(cov >= group["coverage_none"].to_numpy(float)))
-                record["frames_change"] = _median(group["frames_home"].to_numpy(float)
-                                                  - group["frames_none"].to_numpy(float))
-            records.append(record)
-    columns = ["scene", "visibility", "seeds", "coverage", "coverage_worst", "field_mean_abs_rel_error",
-               "field_mean_abs_rel_error_worst", "field_gross_error_fraction", "field_gross_error_fraction_worst",
-               "mapped_fraction", "frames", "gross_no_worse", "coverage_no_worse", "frames_change"]
-    return pd.DataFrame(records, columns=columns).astype({"gross_no_worse": "Int64", "coverage_no_worse": "Int64"})
+    return paired_summary(rows, "visibility", VISIBILITIES)
 
 
 def visibility_metrics(summary: pd.DataFrame) -> dict:

@@ -232,6 +232,10 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                         "lattice of focus windows (16 px every 8 px, on the focus grid's own frames) seeds "
                         "stereo on surfaces too thin for the 10 x 10 grid, so that they are seen to hide "
                         "(an extension; the sweep's visibility = home)")
+    p.add_argument("--near-fixation", action="store_true",
+                   help="fixate a target nearer than the lenses focus (about 1 m): its left image centre ranged "
+                        "by stereo on one pair at 17.5 mm, then registered by vergence there (an extension; the "
+                        "sweep's near = stereo)")
     p.add_argument("--monocular", type=_at_least(0, int), default=0, metavar="VIEWS",
                    help="after the fixations, this many views of the map's holes by monocular focus "
                         "(an extension; the sweep's monocular): the filled map goes to OUT/monocular/, what the "
@@ -413,6 +417,7 @@ def run(args) -> int:
                                       "continuation": CONTINUATION_PLANES if args.continuation else 0,
                                       **({"fine_grid": FINE_GRID} if args.home_visibility else {})},
                       merge_filter=MergeFilterOptions(home_visibility=args.home_visibility),
+                      fixation_options={"near_fixation": True} if args.near_fixation else None,
                       estimation="joint" if args.joint else "two_step", fusion=args.fusion,
                       progress=not args.no_progress)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,113 @@
+"""Fixation nearer than the lenses focus, against the loop without: what ``near = "stereo"`` changes.
+
+The focus motor reaches about 1 m, so the paper's fixation has no focus peak on a nearer
+target and fails; ``near = "stereo"`` ranges the left image centre by stereo at 17.5 mm and
+fixates it by vergence (:mod:`vsrlib.observer.fixate.near`). Each such sweep row is paired, by
+scene and seed, with the row of the same task at ``near = "none"``, for the map as merged
+(``visibility = "none"``) and as the home origin sees it (``"home"``), and both are scored by
+ground truth (the rows' coverage and errors).
+
+References
+----------
+.. [1] A. L. Abbott and N. Ahuja, "Surface reconstruction by dynamic integration of focus,
+   camera vergence, and stereo", ICCV 1988, Sections 2.2.1, 5 (step 2) and 6.2.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from vsrlib.evaluate.sweep_summary import _plain_number
+from vsrlib.evaluate.variant_pairs import PAIR_FIGURES, paired_rows, paired_summary
+
+__all__ = ["NEAR_VALUES", "NEAR_FIGURES", "near_rows", "near_summary", "near_metrics"]
+
+NEAR_VALUES = ("none", "stereo")
+NEAR_FIGURES = PAIR_FIGURES + ("successful_fixations",)
+"""The figures compared (:data:`vsrlib.evaluate.variant_pairs.PAIR_FIGURES`, and the fixations
+that succeeded)."""
+VISIBILITIES = ("none", "home")
+
+
+def near_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", continuation: str = "planes",
+              after_failure: str = "retry_registration", noise_sigma: float = 1.0,
+              quick: bool | None = False) -> pd.DataFrame:
+    """Per visibility, scene and seed, the run with ``near = "stereo"`` beside the same run without.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A sweep's table (tidied or not).
+    fixations : int
+        The runs' fixation budget.
+    mode, continuation, after_failure : str
+        The loop of the rows compared (the sweep's parameters).
+    noise_sigma : float
+        Grey levels.
+    quick : bool or None
+        The quick tasks' rows instead of the full ones (None: both).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``visibility``, ``scene``, ``seed`` and for each of :data:`NEAR_FIGURES` its
+        ``<figure>_none`` and ``<figure>_stereo``; empty when no row has ``near = "stereo"``.
+    """
+    parts = [paired_rows(table, "near", NEAR_VALUES, fixations=fixations, figures=NEAR_FIGURES, mode=mode,
+                         continuation=continuation, after_failure=after_failure, noise_sigma=noise_sigma,
+                         quick=quick, visibility=visibility).assign(visibility=visibility)
+             for visibility in VISIBILITIES]
+    rows = pd.concat(parts, ignore_index=True)
+    return rows[["visibility"] + [c for c in rows.columns if c != "visibility"]]
+
+
+def near_summary(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per visibility and scene, :func:`near_rows` over its seeds.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :func:`vsrlib.evaluate.variant_pairs.paired_summary` per visibility (column
+        ``visibility`` first), with the median ``successful_fixations`` of each value.
+    """
+    parts = []
+    for visibility in dict.fromkeys(rows["visibility"]):
+        group = rows[rows["visibility"] == visibility]
+        summary = paired_summary(group, "near", NEAR_VALUES)
+        summary.insert(0, "visibility", visibility)
+        summary["successful_fixations"] = [
+            group.loc[group["scene"] == scene, f"successful_fixations_{value}"].median()
+            for scene, value in zip(summary["scene"], summary["near"])]
+        parts.append(summary)
+    if not parts:
+        return pd.DataFrame(columns=["visibility", "scene", "near", "seeds", "coverage"])
+    return pd.concat(parts, ignore_index=True)
+
+
+def near_metrics(summary: pd.DataFrame) -> dict:
+    """The summary as ``metrics.json`` figures.
+
+    Returns
+    -------
+    dict
+        ``by_scene``: ``{visibility: {scene: {near: {column: value}}}}`` (NaN as None); per
+        visibility, over its scenes, ``<visibility>_coverage_gain_min`` (the least gain of the
+        median coverage, stereo minus none), ``<visibility>_max_scene_median_gross`` (the
+        highest median gross-error share with stereo) and ``<visibility>_scenes`` (None and 0
+        without rows).
+    """
+    out = {"by_scene": {}}
+    for _, row in summary.iterrows():
+        figures = {k: _plain_number(v) for k, v in row.items() if k not in ("visibility", "scene", "near")}
+        out["by_scene"].setdefault(row["visibility"], {}).setdefault(row["scene"], {})[row["near"]] = figures
+    for visibility in VISIBILITIES:
+        part = summary[summary["visibility"] == visibility] if len(summary) else summary
+        stereo = part[part["near"] == "stereo"].set_index("scene") if len(part) else part
+        none = part[part["near"] == "none"].set_index("scene") if len(part) else part
+        empty = not len(stereo)
+        gain = None if empty else _plain_number((stereo["coverage"] - none["coverage"]).min())
+        out[f"{visibility}_coverage_gain_min"] = gain
+        out[f"{visibility}_max_scene_median_gross"] = (None if empty else
+                                                       _plain_number(stereo["field_gross_error_fraction"].max()))
+        out[f"{visibility}_scenes"] = 0 if empty else int(len(stereo))
+    return out
