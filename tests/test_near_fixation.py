@@ -19,6 +19,7 @@ from vsrlib.observer.cues.focus_search import FocusResult
 from vsrlib.observer.cues.vergence import aim_at
 from vsrlib.observer.fixate.fixation import fixate
 from vsrlib.observer.fixate.near import NEAR_ZOOM_M, nearer_than_focus, range_left_centre, triangulate_rays
+from vsrlib.observer.fixate.record import FixationRecord
 from vsrlib.world.render import VirtualHead
 from vsrlib.world.scene import load_scene, scene_from_dict
 
@@ -93,7 +94,7 @@ def test_range_left_centre_refuses_a_bad_window():
         range_left_centre(head, window_px=4)
 
 
-def test_a_plane_nearer_than_the_focus_is_fixated_by_vergence(calibration):
+def test_a_plane_nearer_than_the_focus_is_fixated_by_vergence(calibration, tmp_path):
     z = 0.8
     paper = fixate(VirtualHead(wall(z), seed=1, noise_sigma=1.0).device, [0.05, 0.02, 1.0], calibration)
     assert not paper.success and "neither camera found a focus peak" in paper.reason
@@ -103,6 +104,9 @@ def test_a_plane_nearer_than_the_focus_is_fixated_by_vergence(calibration):
     assert abs(record.fixation_point_home[2] - z) / z < 1e-3      # measured 0.011 %
     assert record.parameters["near_fixation"] is True
     assert any(e.source == "stereo_left" for e in record.estimates)
+    assert record.attempts[0].nearer_than_focus == ("left", "right")        # both criteria rose to the nearest step
+    again = FixationRecord.load(record.save(tmp_path / "near.json"))
+    assert again.attempts[0].nearer_than_focus == ("left", "right") and again.reason == record.reason
 
 
 def test_the_paper_start_on_a_near_box_is_fixated(calibration):

@@ -68,8 +68,10 @@ class RangeEstimate:
     attempt : int
         0 for the initial estimate that made the target, then 1, 2, ... per attempt;
         the registered vergence is tagged with the last attempt.
-    stage : {'initial', 'attempt', 'registered'}
-    source : {'focus_left', 'focus_right', 'vergence'}
+    stage : {'initial', 'attempt', 'near', 'registered'}
+        ``'near'``: the left image centre ranged by stereo, below the nearest focus
+        (:mod:`vsrlib.observer.fixate.near`).
+    source : {'focus_left', 'focus_right', 'vergence', 'stereo_left'}
     side : {'left', 'right'}
         The camera along whose optical axis the range is measured.
     range_m : float, m
@@ -78,7 +80,7 @@ class RangeEstimate:
         The scene point the range locates on that axis.
     found : bool
     confidence : float
-        The focus search's confidence (1 for vergence).
+        The focus search's confidence (1 for vergence; the best NCC for stereo).
     frames : int
         Frames grabbed for this estimate.
     """
@@ -249,7 +251,8 @@ class FixationRecord:
     Attributes
     ----------
     success : bool
-        True when the three ranges agreed and the NCC registration found an interior
+        True when the three ranges agreed (or, with ``near_fixation``, stereo ranged a
+        centre nearer than the lenses focus) and the NCC registration found an interior
         peak above ``min_ncc``.
     reason : str
         Why it ended.
@@ -263,7 +266,8 @@ class FixationRecord:
     occlusions : list of Occlusion
     ncc : NCCCurve or None
     fixated_state : HeadState or None
-        Motor positions after registration, still at full zoom.
+        Motor positions after registration, still at full zoom (at 17.5 mm after a
+        fixation nearer than the lenses focus).
     final_state : HeadState
         Motor positions at the end (shortest focal length, focused at the fixation).
     fixation_point_home : (3,) ndarray or None, m
