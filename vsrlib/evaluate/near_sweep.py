@@ -30,8 +30,8 @@ VISIBILITIES = ("none", "home")
 
 
 def near_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", continuation: str = "planes",
-              after_failure: str = "retry_registration", noise_sigma: float = 1.0,
-              quick: bool | None = False) -> pd.DataFrame:
+              after_failure: str = "retry_registration", monocular: int = 0, monocular_zoom: float = 105.0,
+              noise_sigma: float = 1.0, quick: bool | None = False) -> pd.DataFrame:
     """Per visibility, scene and seed, the run with ``near = "stereo"`` beside the same run without.
 
     Parameters
@@ -42,6 +42,9 @@ def near_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", c
         The runs' fixation budget.
     mode, continuation, after_failure : str
         The loop of the rows compared (the sweep's parameters).
+    monocular, monocular_zoom : int, float
+        Its views of the map's holes by monocular focus after the loop, and their focal
+        length (mm); default none.
     noise_sigma : float
         Grey levels.
     quick : bool or None
@@ -55,7 +58,8 @@ def near_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", c
     """
     parts = [paired_rows(table, "near", NEAR_VALUES, fixations=fixations, figures=NEAR_FIGURES, mode=mode,
                          continuation=continuation, after_failure=after_failure, noise_sigma=noise_sigma,
-                         quick=quick, visibility=visibility).assign(visibility=visibility)
+                         quick=quick, visibility=visibility, monocular=monocular,
+                         monocular_zoom=monocular_zoom).assign(visibility=visibility)
              for visibility in VISIBILITIES]
     rows = pd.concat(parts, ignore_index=True)
     return rows[["visibility"] + [c for c in rows.columns if c != "visibility"]]
