@@ -482,7 +482,7 @@ def _fixate_near(run: _Run, index: int, aim_point, *, half_range_steps: int, win
     first); :func:`vsrlib.observer.fixate.near.range_left_centre` ranges the left image
     centre by stereo; both cameras are aimed at that point and registered by NCC over
     vergence steps at 17.5 mm, where the surface is sharp (at 105 mm, focused at 1 m, a
-    surface at 0.8 m blurs by some 50 px).
+    surface at 0.8 m blurs by some 85 px).
     """
     device, record = run.device, run.record
     commands = {"zoom": NEAR_ZOOM_M, "focus": FOCUS_STEPS}

@@ -8,10 +8,10 @@ itself does not need focus (Section 2.2.1): the paper's future work lets the cue
 for each other. So:
 
 1. :func:`range_left_centre` grabs one pair at the shortest focal length (17.5 mm, where a
-   surface 0.2 m nearer than the plane of focus blurs by about 1.5 px at f/2.8, against
-   about 50 px at 105 mm), finds the left centre window in the right image by NCC along the
-   rows about the centre (OpenCV ``matchTemplate``) and triangulates the two rays: the point
-   on the left optical axis;
+   surface at 0.8 m blurs by about 2 px at f/2.8 with the lens focused at 1 m, against
+   about 85 px at 105 mm: :func:`vsrlib.common.optics.blur_diameter_px`), finds the left
+   centre window in the right image by NCC along the rows about the centre (OpenCV
+   ``matchTemplate``) and triangulates the two rays: the point on the left optical axis;
 2. :mod:`vsrlib.observer.fixate.fixation` aims both cameras at that point and registers
    the centres by NCC over vergence steps at 17.5 mm, as step 2.3 does at 105 mm.
 
