@@ -518,12 +518,13 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 19 reconstructions (one verged, one with
-    # image-structure targets, one joint, eight full-grid with surface continuation, three of them with
-    # visibility = home and two with monocular views (105 and 35 mm), which the summaries of the paper's loop
-    # leave out: lab paper and full grid still have 2 seeds each), two ablations (both scans)
-    assert m["rows_read"] == len(raw) == 27 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 19, "ablation": 2}
+    # every row of the table was read, none failed: 6 focus tasks, 21 reconstructions (one verged, one with
+    # image-structure targets, one joint, ten full-grid with surface continuation, four of them with
+    # visibility = home, two with monocular views (105 and 35 mm) and two with near = stereo, which the
+    # summaries of the paper's loop leave out: lab paper and full grid still have 2 seeds each), two
+    # ablations (both scans)
+    assert m["rows_read"] == len(raw) == 29 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 21, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
