@@ -118,35 +118,9 @@ def test_monocular_views_fill_the_map_and_say_what_they_added(tmp_path, capsys):
     assert mono["zoom_mm"] == 35.0 and "monocular views: 1 at 35 mm" in capsys.readouterr().out
 
 
-def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
-    """--retry-after-failure gives the loop a failed fixation's radius of the tried directions; without it
-    the loop keeps the unproductive radius (failed_radius None)."""
+def _loop_options(monkeypatch, tmp_path, *flags_list) -> list:
+    """The options the command line gives the loop for each list of flags (the loop itself is not run)."""
     from vsrlib.observer import loop
-
-    seen = []
-
-    class Stop(Exception):
-        pass
-
-    def fake_reconstruct(device, calibration, **options):
-        seen.append(options["selection"])
-        raise Stop
-
-    monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
-    calibration = cli.DEFAULT_CALIBRATION
-    for flag in ([], ["--retry-after-failure"], ["--retry-after-failure", "registration"]):
-        with pytest.raises(Stop):
-            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(calibration), "--no-progress", *flag])
-    assert seen[0].failed_radius is None
-    assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius and seen[1].failed_causes == "any"
-    assert seen[2].failed_radius == seen[1].failed_radius and seen[2].failed_causes == "registration"
-
-
-def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, monkeypatch, capsys):
-    """--home-visibility gives the loop the fine focus lattice and the home-visibility merge filter
-    (the sweep's visibility = home); without it neither; with --verged it is an error (exit 2)."""
-    from vsrlib.observer import loop
-    from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
 
     seen = []
 
@@ -158,10 +132,31 @@ def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, 
         raise Stop
 
     monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
-    calibration = cli.DEFAULT_CALIBRATION
-    for flag in ([], ["--home-visibility"]):
+    for flags in flags_list:
         with pytest.raises(Stop):
-            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(calibration), "--no-progress", *flag])
+            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(cli.DEFAULT_CALIBRATION),
+                      "--no-progress", *flags])
+    return seen
+
+
+def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
+    """--retry-after-failure gives the loop a failed fixation's radius of the tried directions; without it
+    the loop keeps the unproductive radius (failed_radius None)."""
+    from vsrlib.observer import loop
+
+    seen = [options["selection"] for options in _loop_options(
+        monkeypatch, tmp_path, [], ["--retry-after-failure"], ["--retry-after-failure", "registration"])]
+    assert seen[0].failed_radius is None
+    assert seen[1].failed_radius == loop.SelectionOptions().exclude_radius and seen[1].failed_causes == "any"
+    assert seen[2].failed_radius == seen[1].failed_radius and seen[2].failed_causes == "registration"
+
+
+def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, monkeypatch, capsys):
+    """--home-visibility gives the loop the fine focus lattice and the home-visibility merge filter
+    (the sweep's visibility = home); without it neither; with --verged it is an error (exit 2)."""
+    from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
+
+    seen = _loop_options(monkeypatch, tmp_path, [], ["--home-visibility"])
     assert "fine_grid" not in seen[0]["stereo_options"] and not seen[0]["merge_filter"].home_visibility
     assert seen[1]["stereo_options"]["fine_grid"] == FINE_GRID and seen[1]["merge_filter"].home_visibility
     assert cli.main(["--out", str(tmp_path / "run"), "--home-visibility", "--verged"]) == 2
@@ -172,20 +167,5 @@ def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, 
 def test_near_fixation_reaches_the_fixation(tmp_path, monkeypatch):
     """--near-fixation gives every fixation near_fixation=True (the sweep's near = stereo); without it the
     loop gets no fixation options (the paper's fixation)."""
-    from vsrlib.observer import loop
-
-    seen = []
-
-    class Stop(Exception):
-        pass
-
-    def fake_reconstruct(device, calibration, **options):
-        seen.append(options)
-        raise Stop
-
-    monkeypatch.setattr(loop, "reconstruct", fake_reconstruct)
-    for flag in ([], ["--near-fixation"]):
-        with pytest.raises(Stop):
-            cli.main(["--out", str(tmp_path / "run"), "--calibration", str(cli.DEFAULT_CALIBRATION),
-                      "--no-progress", *flag])
+    seen = _loop_options(monkeypatch, tmp_path, [], ["--near-fixation"])
     assert seen[0]["fixation_options"] is None and seen[1]["fixation_options"] == {"near_fixation": True}
