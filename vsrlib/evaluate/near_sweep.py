@@ -19,6 +19,7 @@ import pandas as pd
 
 from vsrlib.evaluate.sweep_summary import _plain_number
 from vsrlib.evaluate.variant_pairs import PAIR_FIGURES, paired_rows, paired_summary
+from vsrlib.evaluate.visibility import VISIBILITIES
 
 __all__ = ["NEAR_VALUES", "NEAR_FIGURES", "near_rows", "near_summary", "near_metrics"]
 
@@ -26,7 +27,6 @@ NEAR_VALUES = ("none", "stereo")
 NEAR_FIGURES = PAIR_FIGURES + ("successful_fixations",)
 """The figures compared (:data:`vsrlib.evaluate.variant_pairs.PAIR_FIGURES`, and the fixations
 that succeeded)."""
-VISIBILITIES = ("none", "home")
 
 
 def near_rows(table: pd.DataFrame, *, fixations: int, mode: str = "full_grid", continuation: str = "planes",
@@ -105,9 +105,9 @@ def near_metrics(summary: pd.DataFrame) -> dict:
         figures = {k: _plain_number(v) for k, v in row.items() if k not in ("visibility", "scene", "near")}
         out["by_scene"].setdefault(row["visibility"], {}).setdefault(row["scene"], {})[row["near"]] = figures
     for visibility in VISIBILITIES:
-        part = summary[summary["visibility"] == visibility] if len(summary) else summary
-        stereo = part[part["near"] == "stereo"].set_index("scene") if len(part) else part
-        none = part[part["near"] == "none"].set_index("scene") if len(part) else part
+        part = summary[summary["visibility"] == visibility]
+        stereo = part[part["near"] == "stereo"].set_index("scene")
+        none = part[part["near"] == "none"].set_index("scene")
         empty = not len(stereo)
         gain = None if empty else _plain_number((stereo["coverage"] - none["coverage"]).min())
         out[f"{visibility}_coverage_gain_min"] = gain
