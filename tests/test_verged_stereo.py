@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from vsrlib.common.head import BASELINE_M, HeadState, camera2home, command
-from vsrlib.common.optics import focal_length_px, intrinsics, pixel_directions, project
+from vsrlib.common.optics import focal_length_px, intrinsics, project
 from vsrlib.common.transforms import invert_transform, rotate_vectors, transform_points
 from vsrlib.evaluate import stereo as evaluate_stereo
 from vsrlib.observer.cues.calibration import LensCalibration
@@ -50,9 +50,16 @@ def test_rectification_puts_true_projections_on_one_row(lab_world, state):
     # ...rectified, on one row: measured 2.3e-13 px (rounding only) on both states; the
     # brief asks for 0.1 px; bound 1e-10 px
     assert np.max(np.abs(rectified["left"][inside, 0] - rectified["right"][inside, 0])) < 1e-10
-    # the rectified cameras are the rectified pixels' own cameras (same points, same pixels)
-    via_pose = project(transform_points(invert_transform(rect.rect_left2home), P), ZOOM)
+    # the rectified cameras are the rectified pixels' own cameras (same points, same pixels,
+    # through the rectified camera matrix: the datasheet's, its principal point moved right)
+    via_pose = project(transform_points(invert_transform(rect.rect_left2home), P), ZOOM) + [0.0, rect.column_shift]
     assert np.nanmax(np.abs(via_pose - rectified["left"])) < 1e-10
+    # the wider rectified images hold every pixel of both cameras
+    for side in ("left", "right"):
+        edge = np.concatenate([np.stack([np.arange(512), np.zeros(512)], -1),
+                               np.stack([np.arange(512), np.full(512, 511)], -1)])
+        moved = verged.rectify_pixels(edge, rect, side)
+        assert moved[:, 1].min() >= -1e-6 and moved[:, 1].max() <= rect.shape[1] - 1 + 1e-6
     # the image maps agree with the point mapping: measured 3.0e-5 px (float32 maps)
     rows, cols = np.mgrid[0:512:9, 0:512:9]
     back = verged.rectify_pixels(rect.maps_left[rows, cols][..., ::-1], rect, "left")
@@ -69,6 +76,15 @@ def test_opencv_rectified_cameras_are_the_datasheet_cameras_at_symmetric_vergenc
     P1, P2 = rect.opencv_projections
     assert np.allclose(P1[:, :3], K, atol=1e-9) and np.allclose(P2[:, :3], K, atol=1e-9)
     assert P2[0, 3] == pytest.approx(-focal_length_px(ZOOM) * BASELINE_M, rel=1e-12)
+    # the images are wider by the columns each camera's inward turn adds, on both sides alike:
+    # f tan(3.17 deg) = 75 px at the image centre, more at the keystoned corners
+    shift = rect.column_shift
+    assert rect.source_camera_matrix.tolist() == K.tolist()
+    assert np.allclose(rect.camera_matrix, K + [[0, 0, shift], [0, 0, 0], [0, 0, 0]], atol=1e-12)
+    assert focal_length_px(ZOOM) * math.tan(math.radians(3.17)) < shift < 1.1 * focal_length_px(ZOOM) * math.tan(
+        math.radians(3.17)) + 1
+    assert rect.shape == (512, 512 + 2 * shift)
+    assert verged.rectify_from_head(command(FIXATED, vergence=0.0)).shape == (512, 512)
     # symmetric vergence: the rectified pair is the pair the paper's reset would grab
     reset = command(FIXATED, vergence=0.0)
     assert np.allclose(rect.rect_left2home, camera2home(reset, "left"), atol=1e-12)
@@ -78,16 +94,17 @@ def test_opencv_rectified_cameras_are_the_datasheet_cameras_at_symmetric_vergenc
 @pytest.mark.parametrize("state", [FIXATED, ASYMMETRIC], ids=["fixated", "asymmetric_tilted"])
 def test_true_correspondences_triangulate_to_the_true_points(lab_world, state):
     rect = verged.rectify_from_head(state)
-    rows, cols = np.mgrid[0:512, 0:512]
-    sample = (rows % 4 == 0) & (cols % 4 == 0)
-    d_cam = pixel_directions(ZOOM, rows[sample], cols[sample])
+    rows, cols = np.mgrid[0:rect.shape[0], 0:rect.shape[1]]
+    sample = (rows % 4 == 0) & (cols % 4 == 0) & rect.valid_left
+    d_cam = rect.pixel_directions(rows[sample], cols[sample])
     d_cam /= np.linalg.norm(d_cam, axis=-1, keepdims=True)
     d_home = rotate_vectors(rect.rect_left2home, d_cam)
     hits = lab_world.truth.raycast(rect.rect_left2home[:3, 3], d_home)
     P_true = rect.rect_left2home[:3, 3] + d_home * hits.t[:, None]
     right_pixel = project(transform_points(invert_transform(rect.rect_right2home), P_true), ZOOM)
+    right_pixel[:, 1] += rect.column_shift                                   # the rectified camera matrix
     assert np.nanmax(np.abs(right_pixel[:, 0] - rows[sample])) < 1e-10      # one row (measured 2.8e-13 px)
-    disparity = np.full((512, 512), np.nan)
+    disparity = np.full(rect.shape, np.nan)
     disparity[sample] = cols[sample] - right_pixel[:, 1]
     P_rect_left, P_home = verged.rectified_points(disparity, rect)
     hit = np.isfinite(hits.t)
@@ -109,25 +126,30 @@ def test_pixels_from_outside_the_source_are_masked():
         inner = (x >= slack) & (x <= 511 - slack) & (y >= slack) & (y <= 511 - slack)
         outer = (x >= -slack) & (x <= 511 + slack) & (y >= -slack) & (y <= 511 + slack)
         assert np.all(valid[inner]) and not np.any(valid & ~outer)
-    # 3.17 deg of vergence at 17.5 mm: the left image loses its columns left of the
-    # physical image's edge ray, the right image its columns right of it
-    f = focal_length_px(ZOOM)
-    edge = 255.5 + f * math.tan(math.atan(-255.5 / f) + math.radians(3.17))
-    lost = np.flatnonzero(~rect.valid_left[256])
-    assert lost.min() == 0 and lost.max() == pytest.approx(edge, abs=1.0)
-    assert rect.valid_right[256, :430].all() and not rect.valid_right[256, 440:].any()
+    # 3.17 deg of vergence at 17.5 mm: the left camera's pixels begin at its left edge ray,
+    # the right camera's end at its right edge ray, both column_shift px into the wider image
+    f, shift = focal_length_px(ZOOM), rect.column_shift
+    edge = shift + 255.5 + f * math.tan(math.atan(-255.5 / f) + math.radians(3.17))
+    real_left = np.flatnonzero(rect.valid_left[256])
+    assert real_left.min() == pytest.approx(edge, abs=1.0) and real_left.max() >= rect.shape[1] - 2
+    assert real_left.size == real_left.max() - real_left.min() + 1
+    right_edge = shift + 255.5 + f * math.tan(math.atan(255.5 / f) - math.radians(3.17))
+    real_right = np.flatnonzero(rect.valid_right[256])
+    assert real_right.min() <= 1 and real_right.max() == pytest.approx(right_edge, abs=1.0)
     # a per-pixel map of the camera's own image comes through as NaN outside
     seeds_rect = verged.to_rectified(np.ones((512, 512)), rect)
     assert np.all(np.isnan(seeds_rect[~rect.valid_left])) and np.all(seeds_rect[rect.valid_left] == 1.0)
     # nothing within MATCH_MARGIN_PX of an invented pixel is matched, in either image
-    ok = verged.matchable(np.full((512, 512), 100.0), rect)
+    margin = verged.MATCH_MARGIN_PX
+    ok = verged.matchable(np.full(rect.shape, 100.0), rect)
     first_real = int(np.flatnonzero(rect.valid_left[256])[0])
-    assert not ok[256, :first_real + verged.MATCH_MARGIN_PX].any()
-    assert ok[256, 100:].all() and not ok[256, :100].any()     # 100 px of disparity: the right pixel is c - 100
-    disparity = np.full((512, 512), 100.0)
+    assert not ok[256, :first_real + margin].any()
+    assert ok[256, first_real + margin + 1:real_right.max() + 100 - margin].all()
+    # 100 px of disparity: the right pixel is c - 100, past the right camera's last real pixel beyond
+    assert not ok[256, real_right.max() + 100 - margin + 1:].any()
+    disparity = np.full(rect.shape, 100.0)
     kept = verged.drop_unseen_matches(disparity, rect)
-    last_right = int(np.flatnonzero(rect.valid_right[256])[-1])
-    assert kept[256, 200].all() and not kept[256, last_right + 100 - verged.MATCH_MARGIN_PX + 1:].any()
+    assert kept[256, first_real + margin + 1] and not kept[256, real_right.max() + 100 - margin + 1:].any()
 
 
 def test_fixation_cell_by_focus():
@@ -158,14 +180,17 @@ def test_bad_input_raises():
     with pytest.raises(ValueError, match=r"\(n, m\) grid"):
         verged.rectified_cell_disparity(np.ones(10), rect)
     with pytest.raises(ValueError, match="margin must be an integer"):
-        verged.matchable(np.zeros((512, 512)), rect, margin=-1)
+        verged.matchable(np.zeros(rect.shape), rect, margin=-1)
     with pytest.raises(ValueError, match="lies off the"):
         verged.fixation_cell_by_focus((600.0, 10.0), np.ones((10, 10)), 2.0)
     with pytest.raises(TypeError, match="Rectification"):
         stereo.match_rectified(image, image, seeds.frontal_seeds(2.9), None)
+    with pytest.raises(ValueError, match=r"rectified pair must be .*\(512, 670\)"):
+        stereo.match_rectified(image, image, seeds.frontal_seeds(2.9), rect)      # the cameras' own images
     empty = seeds.SeedGrid(np.full((10, 10), np.nan), np.zeros((10, 10), bool), None, "paper")
+    wide = np.zeros(rect.shape, np.uint8)
     with pytest.raises(ValueError, match="mask is empty"):
-        stereo.match_rectified(image, image, empty, rect)
+        stereo.match_rectified(wide, wide, empty, rect)
 
 
 def test_vergence_reset_must_be_a_bool(lab_world):
@@ -209,11 +234,12 @@ def test_verged_stereo_on_the_lab_matches_the_reset(lab_both):
     m_verged = evaluate_stereo.stereo_metrics(ls, world)
     m_reset = evaluate_stereo.stereo_metrics(reset, world)
     # measured (seed 0): verged mean 2.15e-3, gross 4.9e-3 (wall pixels by the barrel's
-    # right rim inside the seeded rectangle), valid 0.118; reset 8.2e-4, 0, 0.119
+    # right rim inside the seeded rectangle); the verged image is wider (670 columns), so
+    # its valid share is compared as a count of pixels
     assert m_verged["patch_mean_abs_rel_error"] <= 4 * m_reset["patch_mean_abs_rel_error"]
     assert m_verged["patch_mean_abs_rel_error"] <= 6e-3
     assert m_verged["patch_gross_error_fraction"] <= 1.5e-2
-    assert m_verged["patch_valid_fraction"] >= 0.8 * m_reset["patch_valid_fraction"]
+    assert ls.valid.sum() >= 0.8 * reset.valid.sum()
     # what the merge filter keeps is as good as the reset's: measured 4.5e-4 against 4.3e-4
     rel = {}
     for name, surface in (("verged", ls), ("reset", reset)):

@@ -136,11 +136,13 @@ def surface_truth(local_surface, truth) -> dict:
 def _rectified_truth(ls, gt, rect) -> dict:
     """:func:`surface_truth` of a verged surface: the rectified left camera's rays, the verged right camera."""
     state = ls.state
-    H, W = ls.valid.shape
+    H, W = ls.valid.shape                          # the rectified images: wider than the sensor
+    H_src, W_src = rect.source_shape
     f_px = focal_length_px(state.zoom)
+    cx_rect = rect.principal_point[0]
     left2home = np.asarray(ls.left_cam2home, float)
     rows, cols = np.mgrid[0:H, 0:W]
-    d_cam = pixel_directions(state.zoom, rows, cols)
+    d_cam = rect.pixel_directions(rows, cols)
     d_unit = d_cam / np.linalg.norm(d_cam, axis=-1, keepdims=True)
     d_home = rotate_vectors(left2home, d_unit.reshape(-1, 3))
     hits = gt.raycast(left2home[:3, 3], d_home)
@@ -157,12 +159,13 @@ def _rectified_truth(ls, gt, rect) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         col_r = P_right[..., 0] / P_right[..., 2] * f_px + PRINCIPAL_POINT[0]
         row_r = P_right[..., 1] / P_right[..., 2] * f_px + PRINCIPAL_POINT[1]
-        col_rr = P_rect_right[..., 0] / P_rect_right[..., 2] * f_px + PRINCIPAL_POINT[0]
-        inside = (P_right[..., 2] > 0) & (col_r >= -0.5) & (col_r < W - 0.5) & (row_r >= -0.5) & (row_r < H - 0.5)
+        col_rr = P_rect_right[..., 0] / P_rect_right[..., 2] * f_px + cx_rect
+        inside = ((P_right[..., 2] > 0) & (col_r >= -0.5) & (col_r < W_src - 0.5) & (row_r >= -0.5)
+                  & (row_r < H_src - 0.5))
         inside &= (P_rect_right[..., 2] > 0) & (col_rr >= -0.5) & (col_rr < W - 0.5)
     depth_right = gt.depth_map("right", state)
-    ri = np.clip(np.rint(np.nan_to_num(row_r)), 0, H - 1).astype(int)
-    ci = np.clip(np.rint(np.nan_to_num(col_r)), 0, W - 1).astype(int)
+    ri = np.clip(np.rint(np.nan_to_num(row_r)), 0, H_src - 1).astype(int)
+    ci = np.clip(np.rint(np.nan_to_num(col_r)), 0, W_src - 1).astype(int)
     cri = np.clip(np.rint(np.nan_to_num(col_rr)), 0, W - 1).astype(int)
     with np.errstate(invalid="ignore"):
         seen = np.abs(depth_right[ri, ci] - P_right[..., 2]) <= 0.01 * P_right[..., 2]

@@ -1020,9 +1020,22 @@ def estimate_and_merge(device, calibration: LensCalibration, settings: RunSettin
     # verged stereo ``surface.left_cam2home`` is the rectified camera's, rotated)
     state.last_pair = (step.k - 1, camera2home(surface.state, "left"), camera2home(surface.state, "right"),
                        surface.state.zoom)
-    state.last_wide_view = (surface.left, surface.left_cam2home, surface.state.zoom,
-                            None if surface.rectification is None else surface.rectification.valid_left)
+    state.last_wide_view = _wide_view(surface)
     step.surface = surface
+
+
+def _wide_view(surface) -> tuple:
+    """(left image, its camera's pose, zoom, valid pixels or None): the view the image-structure criteria read.
+
+    They project with the datasheet's camera matrix, so a verged pair's wider rectified left
+    image is cut to the sensor's columns about its principal point (the rectified camera's
+    own view, :mod:`vsrlib.observer.estimate.verged`).
+    """
+    rect = surface.rectification
+    if rect is None:
+        return surface.left, surface.left_cam2home, surface.state.zoom, None
+    columns = slice(rect.column_shift, rect.column_shift + rect.source_shape[1])
+    return surface.left[:, columns], surface.left_cam2home, surface.state.zoom, rect.valid_left[:, columns]
 
 
 def _estimate_jointly(settings: RunSettings, state: ScanState, step: FixationStep, surface, *, first: bool):

@@ -17,7 +17,7 @@ product of its lists::
     noise_sigma = [1.0]                    # grey levels
     mode = ["paper", "full_grid"]
     fixations = 6
-    stereo = ["reset", "verged"]           # the stereo pair: the paper's reset vergence or verged
+    stereo = ["reset", "verged"]           # the stereo pair: the paper's reset vergence, verged, or verged_near
     targets = ["geometry", "image"]        # target criteria: f(P) and criterion 8, or also 2 and 5
     estimation = ["two_step", "joint"]     # fixation, then stereo (the paper's), or one criterion (4.2.2)
     fusion = ["confidence", "inverse_variance"]   # how the map fuses a cell's estimates
@@ -67,9 +67,12 @@ PARAMETER_COLUMNS = ("stage", "scene", "mode", "fixations", "seed", "noise_sigma
                      "monocular_zoom", "near")
 """The task parameters, the table's first columns (None where a stage does not take one)."""
 
-STEREO_PAIRS = ("reset", "verged")
+STEREO_PAIRS = ("reset", "verged", "verged_near")
 """Values of ``stereo``: the paper's pair at zero vergence (reset after fixation, Section
-6.2) or the verged pair the fixation registered (the paper's future work)."""
+6.2), the verged pair the fixation registered (the paper's future work), or the verged pair
+at a near fixation only, where the reset pair would share less than half its columns at the
+fixation depth, and the reset pair otherwise (``verged_near``:
+:data:`vsrlib.observer.estimate.stereo.NEAR_OVERLAP`)."""
 
 TARGET_CRITERIA = {"geometry": (0.0, 0.0), "image": (0.5, 0.5)}
 """Values of ``targets`` and the weights (k5, k6) they give the image-structure criteria 2

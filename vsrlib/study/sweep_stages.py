@@ -14,7 +14,8 @@ so a row's names are the notebook's ``metrics.json`` names:
   also carries the first fixation's figures (``first_fixation.*``, notebook 03's names)
   and the first local surface's (``first_patch.*``, notebook 04's patch names). Its
   ``stereo`` parameter picks the stereo pair: ``reset`` (the paper's, vergence reset to
-  zero) or ``verged`` (the pair the fixation registered, ``vergence_reset=False``); its
+  zero), ``verged`` (the pair the fixation registered, ``vergence_reset=False``) or
+  ``verged_near`` (the verged pair at a near fixation only, ``verge_below_overlap``); its
   ``targets`` parameter the target criteria: ``geometry`` (the paper's) or ``image`` (also
   the image-structure criteria 2 and 5, weights :data:`vsrlib.study.sweep_config.TARGET_CRITERIA`);
   its ``estimation`` parameter ``two_step`` (the paper's) or ``joint`` (Section 4.2.2); its
@@ -170,14 +171,19 @@ def _reconstruct(task: dict, payload: dict) -> dict:
     from vsrlib.observer.estimate.merge_filter import MergeFilterOptions
     from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
 
-    stereo_options = {"vergence_reset": task.get("stereo", "reset") == "reset",
+    from vsrlib.observer.estimate.stereo import NEAR_OVERLAP
+
+    pair = task.get("stereo") or "reset"
+    stereo_options = {"vergence_reset": pair != "verged",
                       "continuation": CONTINUATION_PLANES if task.get("continuation") == "planes" else 0}
+    if pair == "verged_near":
+        stereo_options["verge_below_overlap"] = NEAR_OVERLAP
     k5, k6 = TARGET_CRITERIA[task.get("targets") or "geometry"]
     selection = SelectionOptions()
     if task.get("after_failure") in ("retry", "retry_registration"):
         selection = selection.retrying_after_failure("any" if task["after_failure"] == "retry" else "registration")
     home = task.get("visibility") == "home"
-    if home:
+    if home and pair != "verged":           # the fine focus lattice is measured on the parallel pair only
         stereo_options["fine_grid"] = FINE_GRID
     # recorded in the run's parameters only when set: the rows before the option stay as they were
     fixation_options = {"near_fixation": True} if task.get("near") == "stereo" else None

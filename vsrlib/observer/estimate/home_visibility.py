@@ -222,9 +222,8 @@ def visible_from_home(local_surface: LocalSurface, keep: np.ndarray) -> np.ndarr
     :data:`HOME_VISIBILITY_NEAREST_PERCENTILE` percentile of the matches within
     :data:`HOME_VISIBILITY_BAND_ROWS` rows of it (:func:`nearest_by_rows`).
     """
-    if local_surface.rectification is not None:
-        raise ValueError("home_visibility needs the parallel pair (vergence_reset=True): on a rectified verged pair "
-                         "the home origin does not lie on the baseline")
+    # a verged pair's rectified cameras sit at the physical optic points, whose midpoint home
+    # is, so the home origin lies on the rectified baseline too (hidden_from_home checks it)
     origin = transform_points(invert_transform(local_surface.left_cam2home), np.zeros(3))
     disparity = np.where(local_surface.valid, np.asarray(local_surface.disparity, float), np.nan)
     fine = None if local_surface.grid_left is None else local_surface.grid_left.fine

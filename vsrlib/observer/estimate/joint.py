@@ -63,7 +63,7 @@ import numpy as np
 import pandas as pd
 
 from vsrlib.common.head import BASELINE_M, VERGENCE_STEP_RAD, camera2home
-from vsrlib.common.optics import focal_length_px, project
+from vsrlib.common.optics import focal_length_px
 from vsrlib.common.transforms import invert_transform, transform_points
 from vsrlib.common.validate import check_number
 from vsrlib.observer.cues.vergence import optic_point, vergence_point, vergence_ranges
@@ -237,8 +237,8 @@ def stereo_range(surface: LocalSurface, point_home, optic_home, *, half_window_p
     ``half_window_px`` of where ``point_home`` projects into the pair's left image; NaN
     when none is valid there (or it projects off the image or behind the camera).
     """
-    pixel = project(transform_points(invert_transform(surface.left_cam2home), np.asarray(point_home, float)),
-                    surface.state.zoom)
+    pixel = surface.project_left(transform_points(invert_transform(surface.left_cam2home),
+                                                  np.asarray(point_home, float)))
     if not np.all(np.isfinite(pixel)):
         return math.nan
     row, col = (int(round(v)) for v in pixel)
@@ -438,5 +438,5 @@ def estimate_jointly(record, two_step: LocalSurface, *, weights: JointWeights | 
 def _with_fixation(surface: LocalSurface, candidate: JointCandidate) -> LocalSurface:
     """The chosen surface carrying the chosen fixation point's depth and pixel, and the pair's frames."""
     P = transform_points(invert_transform(surface.left_cam2home), candidate.fixation_point_home)
-    pixel = tuple(float(v) for v in project(P, surface.state.zoom))
+    pixel = tuple(float(v) for v in surface.project_left(P))
     return dataclasses.replace(surface, fixation_depth_m=float(P[2]), fixation_pixel=pixel)

@@ -380,7 +380,10 @@ def searched_without_estimate(local_surface: LocalSurface, keep: np.ndarray, sur
     r, c = np.nonzero(searched)
     zoom = local_surface.state.zoom
     depth = focal_length_px(zoom) * BASELINE_M / prior[r, c]
-    P_left = pixel_directions(zoom, rows[r, 0], cols[0, c]) * depth[:, None]
+    rect = local_surface.rectification          # a verged pair's rectified camera: its own principal point
+    rays = pixel_directions(zoom, rows[r, 0], cols[0, c]) if rect is None else rect.pixel_directions(rows[r, 0],
+                                                                                                       cols[0, c])
+    P_left = rays * depth[:, None]
     az, el, _ = angles_from_points(transform_points(local_surface.left_cam2home, P_left))
     rr, cc, inside = surface_map.cell_index(az, el)
     out[rr[inside], cc[inside]] = True

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home
-from vsrlib.common.optics import PRINCIPAL_POINT, focal_length_px
+from vsrlib.common.head import BASELINE_M, FOCUS_STEPS, camera2home, command
+from vsrlib.common.optics import PRINCIPAL_POINT, SENSOR_PX, focal_length_px, project
 from vsrlib.common.transforms import invert_transform, transform_points
 from vsrlib.common.validate import SIDES, check_grid_shape, check_number, check_point3
 from vsrlib.observer.cues.focus_grid import focus_grid
@@ -44,7 +44,7 @@ from vsrlib.observer.estimate.verged import (Rectification, drop_unseen_matches,
 
 __all__ = ["CONTINUATION_PLANES", "LocalSurface", "MODES", "check_continuation", "REFINE_WINDOW_PX", "match_pair",
            "match_rectified", "reseed",
-           "estimate_local_surface"]
+           "estimate_local_surface", "reset_overlap", "NEAR_OVERLAP"]
 
 
 @dataclass
@@ -61,7 +61,9 @@ class LocalSurface:
     Attributes
     ----------
     disparity : (H, W) float32 ndarray, px
-        Left-image disparity of the parallel pair; NaN where invalid.
+        Left-image disparity of the parallel pair; NaN where invalid. For verged stereo
+        every image here is the rectified one, wider than the sensor
+        (:attr:`Rectification.shape`, (H, W_rect)).
     valid : (H, W) bool ndarray
     P_left : (H, W, 3) float ndarray, m
         Points in the left camera frame of the stereo pair (NaN where invalid).
@@ -124,8 +126,29 @@ class LocalSurface:
         """The seeding mode ("paper", "full_grid", "frontal" or "uniform")."""
         return self.seeds.mode
 
+    def project_left(self, P_left) -> np.ndarray:
+        """Pixels (..., 2), (row, col) px, of points (..., 3), m, of the pair's left camera frame.
+
+        The datasheet's camera matrix, or the rectified one for verged stereo (its
+        principal point lies further right in the wider image); NaN at or behind the camera.
+        """
+        if self.rectification is None:
+            return project(P_left, self.state.zoom)
+        P = np.asarray(P_left, float)
+        K = self.rectification.camera_matrix
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
+            return np.stack([P[..., 1] / z * K[1, 1] + K[1, 2], P[..., 0] / z * K[0, 0] + K[0, 2]], axis=-1)
+
 
 MODES = ("paper", "full_grid", "frontal", "uniform")
+
+NEAR_OVERLAP = 0.5
+"""``verge_below_overlap`` of the loop's "verged when near" option (the sweep's ``stereo =
+"verged_near"``, ``reconstruct --verged-near``): the verged pair is matched when the reset pair
+would share less than half its columns at the fixation depth (at 17.5 mm, a fixation nearer
+than 1.48 m). Below half, more of the reset pair's left image lies where the right camera cannot
+see the fixated surface than where it can."""
 
 def check_continuation(continuation) -> int:
     """The number of continuation planes, checked: an integer 0 .. 16."""
@@ -149,17 +172,18 @@ def _default_hypotheses(mode: str) -> tuple:
     return DEFAULT_HYPOTHESES if mode == "full_grid" else ("cell",)
 
 
-def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid):
+def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid, principal_point=PRINCIPAL_POINT):
     """Depth (m) of the fixation point in the left camera, its pixel (row, col) and grid cell.
 
-    The cell is None when the pixel lies off the image.
+    The cell is None when the pixel lies off the image. ``principal_point`` (cx, cy), px, is
+    the datasheet's but for a rectified camera (:attr:`Rectification.principal_point`).
     """
     P = check_point3("fixation_point_home", fixation_point_home)
     P_left = transform_points(invert_transform(left_cam2home), P)
     depth = float(P_left[2])
     if depth <= 0:
         raise ValueError(f"fixation_point_home {P.tolist()} lies behind the left camera (depth {depth:.3f} m)")
-    pix = (P_left[1] / depth * f_px + PRINCIPAL_POINT[1], P_left[0] / depth * f_px + PRINCIPAL_POINT[0])
+    pix = (P_left[1] / depth * f_px + principal_point[1], P_left[0] / depth * f_px + principal_point[0])
     pix = (float(pix[0]), float(pix[1]))
     cell = grid_cell_of(pix, grid, shape) if 0 <= pix[0] < shape[0] and 0 <= pix[1] < shape[1] else None
     return depth, pix, cell
@@ -334,11 +358,14 @@ def match_rectified(left, right, seeds: SeedGrid, rect: Rectification, *, half_w
     if not isinstance(rect, Rectification):
         raise TypeError(f"rect must be a vsrlib.observer.estimate.verged.Rectification, got {type(rect).__name__}")
     left, right = check_pair(left, right)
+    if left.shape != tuple(rect.shape):
+        raise ValueError(f"the rectified pair must be of the rectification's shape {tuple(rect.shape)} "
+                         f"(rectify_pair's output), got {left.shape}")
     hypotheses = check_hypotheses(hypotheses)
     cell_disparity = rectified_cell_disparity(np.where(seeds.mask, seeds.depth_m, np.nan), rect)
     seeded = seeds.mask & np.isfinite(cell_disparity)
     names = hypotheses if "cell" in hypotheses else ("cell", *hypotheses)
-    priors = hypothesis_priors(cell_disparity, seeded, image_shape=left.shape, hypotheses=names)
+    priors = hypothesis_priors(cell_disparity, seeded, image_shape=rect.source_shape, hypotheses=names)
     priors = {name: to_rectified(prior, rect) for name, prior in priors.items()}
     priors = {name: np.where(matchable(prior, rect), prior, np.nan) for name, prior in priors.items()}
     options = {"refine_window": REFINE_WINDOW_PX, **dict(matcher_options or {})}
@@ -427,7 +454,7 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
                            min_confidence: float = 0.2, zoom_m: float = 0.0175, backend: str = "opencv",
                            matcher_options: dict | None = None, hypotheses=None,
                            right_grid: bool | None = None, vergence_reset: bool = True,
-                           continuation: int = 0, fine_grid=None) -> LocalSurface:
+                           continuation: int = 0, fine_grid=None, verge_below_overlap: float = 0.0) -> LocalSurface:
     """Seeded stereo about the current fixation (paper Section 5 step 3, Section 6.3).
 
     The head must be fixated (see :func:`vsrlib.observer.fixate.fixation.fixate`). The vergence is
@@ -507,10 +534,21 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
         (:func:`match_rectified`). It saves the vergence motor move of the reset and
         the pair re-grabbed at zero vergence is the verged pair itself; it does *not*
         save frames on this head: fixation grabs no 17.5 mm pair, so one pair is grabbed
-        in either mode (frames: the grids' sweeps + 2 in both). The rectified pair loses
-        the columns the verged cameras do not see (78 of the left image at the lab's
-        first fixation, 3.2 deg per camera), which lie where a parallel pair has no
-        match either.
+        in either mode (frames: the grids' sweeps + 2 in both). The rectified images are
+        wider than the sensor and keep every pixel of both cameras (670 columns at the
+        lab's first fixation, 3.2 deg per camera; :mod:`vsrlib.observer.estimate.verged`):
+        the surface round the fixation point, which both verged cameras see, can be
+        matched however near it is.
+    verge_below_overlap : float
+        0, the default: ``vergence_reset`` alone picks the pair. Above 0 (an extension),
+        with ``vergence_reset=True`` and a fixation point: the verged pair is matched
+        instead when the reset pair would share less than this share of its columns at
+        the fixation depth, ``1 - f B / (Z W)`` (a near fixation: at 17.5 mm a surface
+        1.48 m away has half the 512 columns of disparity, one 0.8 m away 475 of them).
+        Matching the verged pair costs a resampling of both images, which blurs them a
+        little, so it is kept for where the reset pair loses the fixated surface. A
+        verged pair takes no fine focus grid (``fine_grid`` is then not measured).
+        :data:`NEAR_OVERLAP` (0.5) is what the sweep's ``stereo = "verged_near"`` rows use.
 
     Returns
     -------
@@ -541,6 +579,11 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     if not isinstance(vergence_reset, (bool, np.bool_)):
         raise ValueError(f"vergence_reset must be True (the paper's reset) or False (verged stereo), "
                          f"got {vergence_reset!r}")
+    verge_below_overlap = check_number("verge_below_overlap", verge_below_overlap, lo=0.0, hi=1.0)
+    if vergence_reset and verge_below_overlap > 0 and fixation_point_home is not None:
+        overlap = reset_overlap(device.state, fixation_point_home, zoom_m=zoom_m)
+        if overlap < verge_below_overlap:
+            vergence_reset, fine_grid = False, None
     fine_grid = _check_fine_grid(fine_grid, mode=mode, vergence_reset=vergence_reset)
     if not vergence_reset:
         seed_options = {"relative_width": relative_width, "min_confidence": min_confidence,
@@ -574,6 +617,35 @@ def estimate_local_surface(device, calibration, *, fixation_point_home=None, mod
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, left_cam2home, state, device.frames_grabbed - frames0,
                         fixation_depth, result, int(half_width), fixation_pixel)
+
+
+def reset_overlap(state, fixation_point_home, *, zoom_m: float = 0.0175) -> float:
+    """Share of its columns the reset (parallel) pair shares at the fixation depth: ``1 - f B / (Z W)``.
+
+    Parameters
+    ----------
+    state : HeadState
+        The head's pose (its pan and tilt; the vergence is taken as reset to zero).
+    fixation_point_home : (3,) array_like, m
+    zoom_m : float, m
+        Focal length of the stereo pair.
+
+    Returns
+    -------
+    float
+        1 for a point at infinity, 0 when its disparity spans the whole image, below 0
+        nearer still (and -inf for a point at or behind the camera).
+
+    References
+    ----------
+    .. [1] Abbott & Ahuja, ICCV 1988, Section 6.2 (the vergence reset to zero before stereo).
+    """
+    reset = command(state, vergence=0.0, zoom=zoom_m)
+    P_left = transform_points(invert_transform(camera2home(reset, "left")),
+                              check_point3("fixation_point_home", fixation_point_home))
+    if P_left[2] <= 0:
+        return -np.inf
+    return float(1.0 - focal_length_px(zoom_m) * BASELINE_M / (P_left[2] * SENSOR_PX))
 
 
 def _check_fine_grid(fine_grid, *, mode: str, vergence_reset: bool):
@@ -656,7 +728,8 @@ def _estimate_verged(device, calibration, *, fixation_point_home, mode, grid, zo
     prior, result, P_left, P_home = match_rectified(left, right, seeds, rect, **match_options)
     depth_rect = pixel_rect = None
     if fixation_point_home is not None:
-        depth_rect, pixel_rect, _ = _fixation_in_left(fixation_point_home, rect.rect_left2home, f_px, shape, grid)
+        depth_rect, pixel_rect, _ = _fixation_in_left(fixation_point_home, rect.rect_left2home, f_px, rect.shape, grid,
+                                                      rect.principal_point)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, rect.rect_left2home, state, device.frames_grabbed - frames0,
                         depth_rect, result, int(match_options["half_width"]), pixel_rect, rect)

@@ -15,17 +15,22 @@ only, as the real system's would: each camera's pose ``left_cam2home``,
 and the pinhole camera matrix at the zoom (:func:`vsrlib.common.optics.intrinsics`),
 no distortion (the virtual lenses have none). :func:`cv2.stereoRectify` gives the
 rotations ``R1``, ``R2`` of each camera into its rectified frame (``rect_left``,
-``rect_right``); both rectified cameras keep the datasheet camera matrix ``K`` (principal
-point at the sensor centre, the ``CALIB_ZERO_DISPARITY`` convention). For the symmetric
-vergence the head commands, OpenCV's own ``P1``, ``P2`` carry that same matrix (tested);
-keeping ``K`` whatever the vergences makes the rectified pair a parallel pair of the
-datasheet cameras with the optic points ``BASELINE_M`` apart, so the parallel-pair code
-(seeded matching, ``Z = f B / d``, the merge filter) applies to it unchanged. A vergence
-turns each camera about the vertical axis through its own optic point, so the rectified
-cameras sit at the physical optic points; with a symmetric vergence the rectified pair is
-exactly the pair the paper's reset would have grabbed, looked at through the verged
-lenses. :func:`cv2.initUndistortRectifyMap` and :func:`cv2.remap` (bilinear) resample the
-images (:func:`rectify_pair`).
+``rect_right``). A vergence turns each camera about the vertical axis through its own
+optic point, so the rectified cameras sit at the physical optic points, ``BASELINE_M``
+apart; with the symmetric vergence the head commands, the rectified pair is the pair the
+paper's reset would have grabbed, looked at through the verged lenses. Both rectified
+cameras share one camera matrix ``K_rect``, the datasheet's with the same focal length
+(the ``CALIB_ZERO_DISPARITY`` convention, so ``Z = f B / d``) but on a *wider* image: a
+verged camera looks inwards, so the left camera's view lies right of the reset pair's
+and the right camera's left of it, and a rectified image of the sensor's own 512 columns
+would keep only their overlap (at a fixation 0.8 m away, 275 columns of each camera).
+The rectified images are as wide as both views together (:attr:`Rectification.shape`,
+``K_rect``'s principal point moved right by the columns added on the left,
+:attr:`Rectification.column_shift`), so every pixel either camera grabbed is kept: the
+whole region round the fixation point, which both cameras see, can be matched, as the
+paper's reason to verge before stereo asks. At zero vergence the rectification is the
+identity and the images the sensor's own. :func:`cv2.initUndistortRectifyMap` and
+:func:`cv2.remap` (bilinear) resample the images (:func:`rectify_pair`).
 
 *Pixels from outside a source image* are invalid: a frame of ones goes through the same
 remap, and a rectified pixel is valid only where all of its bilinear support lies inside
@@ -34,9 +39,9 @@ grey level is 0 and nothing counts them as measured. Matching keeps a further
 :data:`MATCH_MARGIN_PX` away from them (:func:`matchable`), so no matching or refinement
 window of a valid match holds an invented pixel: a left pixel is seeded only there, and a
 match whose right pixel is not there is dropped (:func:`drop_unseen_matches`). At the lab's
-first fixation (3.2 deg per camera at 17.5 mm) the rectified left image loses its 78
-leftmost columns, the right its 78 rightmost: exactly the columns that hold no match in a
-parallel pair anyway.
+first fixation (3.2 deg per camera at 17.5 mm) the rectified images are 670 columns wide:
+the left camera's pixels fill the 512 rightmost columns of the left one (less its keystoned
+corners), the right camera's the 512 leftmost of the right one.
 
 *The seeds* are the focus grid's, measured at the verged pose (no vergence move), so its
 cells lie in each camera's own image and a cell's depth is along that camera's own
@@ -57,7 +62,7 @@ the lab's first fixation the rule picks the mixed cell at the barrel's rim and s
 barrel's depth over the wall.
 
 *The points* (:func:`rectified_points`) are triangulated in the rectified left frame
-(``Z = f B / d``) and moved to home by ``rect_left2home`` (= ``left_cam2home`` composed
+(``Z = f B / d``, rays through ``K_rect``) and moved to home by ``rect_left2home`` (= ``left_cam2home`` composed
 with ``R1`` transposed).
 
 Frames: ``left``, ``right`` are the physical cameras at the head state; ``rect_left``,
@@ -111,9 +116,18 @@ class Rectification:
     zoom_m : float, m
         Focal length of both lenses.
     shape : (int, int), px
-        (H, W) of the source and rectified images.
+        (H, W_rect) of the rectified images: the sensor's rows, and as many columns as
+        both cameras' views need (the sensor's own at zero vergence).
+    source_shape : (int, int), px
+        (H, W) of the images the cameras grab.
     camera_matrix : (3, 3) float ndarray, px
-        ``K`` of both rectified cameras (the datasheet's at ``zoom_m``).
+        ``K_rect`` of both rectified cameras: the datasheet's at ``zoom_m`` with its
+        principal point ``column_shift`` px further right.
+    source_camera_matrix : (3, 3) float ndarray, px
+        ``K`` of the physical cameras (the datasheet's at ``zoom_m``).
+    column_shift : int, px
+        Columns the rectified images add left of the datasheet's principal point's
+        place (0 at zero vergence).
     left2rect_left, right2rect_right : (4, 4) float ndarray
         Rotation of each physical camera frame into its rectified frame (``R1``, ``R2``
         of :func:`cv2.stereoRectify`), no translation.
@@ -121,10 +135,10 @@ class Rectification:
         The physical cameras at the head state.
     rect_left2home, rect_right2home : (4, 4) float ndarray
         The rectified cameras: same origins, rotated.
-    maps_left, maps_right : (H, W, 2) float32 ndarray, px
+    maps_left, maps_right : (H, W_rect, 2) float32 ndarray, px
         For each rectified pixel, the (x, y) = (col, row) of its source in the physical
         image (the maps of :func:`cv2.initUndistortRectifyMap`).
-    valid_left, valid_right : (H, W) bool ndarray
+    valid_left, valid_right : (H, W_rect) bool ndarray
         Rectified pixels whose bilinear support lies wholly inside the source image.
     opencv_projections : (2, 3, 4) float ndarray, px
         ``P1`` and ``P2`` as :func:`cv2.stereoRectify` returned them (for checks).
@@ -132,7 +146,10 @@ class Rectification:
 
     zoom_m: float
     shape: tuple
+    source_shape: tuple
     camera_matrix: np.ndarray
+    source_camera_matrix: np.ndarray
+    column_shift: int
     left2rect_left: np.ndarray
     right2rect_right: np.ndarray
     left_cam2home: np.ndarray
@@ -150,6 +167,17 @@ class Rectification:
         """The rectified pair's baseline (m): :data:`vsrlib.common.head.BASELINE_M`, the optic
         points' distance at any vergence (a camera verges about its own optic point)."""
         return BASELINE_M
+
+    @property
+    def principal_point(self) -> tuple:
+        """(cx, cy), px: the rectified cameras' principal point."""
+        return float(self.camera_matrix[0, 2]), float(self.camera_matrix[1, 2])
+
+    def pixel_directions(self, rows, cols) -> np.ndarray:
+        """Ray directions (..., 3) in the rectified camera frame of rectified pixels, z component 1."""
+        rows, cols = np.broadcast_arrays(np.asarray(rows, float), np.asarray(cols, float))
+        K = self.camera_matrix
+        return np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(rows.shape)], axis=-1)
 
     def side(self, side: str) -> tuple:
         """(cam2rect rotation (4, 4), maps (H, W, 2), valid (H, W)) of one camera."""
@@ -197,18 +225,38 @@ def rectify_from_head(state) -> Rectification:
     R1, R2, P1, P2, *_ = cv2.stereoRectify(K, no_distortion, K, no_distortion, (W, H), left2right[:3, :3],
                                            left2right[:3, 3].reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY,
                                            alpha=-1)
+    shift, width = _rectified_columns(K, (R1, R2), (H, W))
+    K_rect = K.copy()
+    K_rect[0, 2] += shift
     rotations, maps, valid = [], [], []
     for R in (R1, R2):
-        map_x, map_y = cv2.initUndistortRectifyMap(K, no_distortion, R, K, (W, H), cv2.CV_32FC1)
+        map_x, map_y = cv2.initUndistortRectifyMap(K, no_distortion, R, K_rect, (width, H), cv2.CV_32FC1)
         pair = np.stack([map_x, map_y], axis=-1)
         rotations.append(transform_from(R, np.zeros(3)))
         maps.append(pair)
         valid.append(_valid_through_remap(pair, (H, W)))
     rect_left2home = left_cam2home @ invert_transform(rotations[0])
     rect_right2home = right_cam2home @ invert_transform(rotations[1])
-    return Rectification(float(state.zoom), (H, W), K, rotations[0], rotations[1], left_cam2home, right_cam2home,
-                         rect_left2home, rect_right2home, maps[0], maps[1], valid[0], valid[1],
-                         np.stack([P1, P2]))
+    return Rectification(float(state.zoom), (H, width), (H, W), K_rect, K, shift, rotations[0], rotations[1],
+                         left_cam2home, right_cam2home, rect_left2home, rect_right2home, maps[0], maps[1],
+                         valid[0], valid[1], np.stack([P1, P2]))
+
+
+def _rectified_columns(K: np.ndarray, rotations, shape) -> tuple[int, int]:
+    """(column_shift, width) of rectified images that hold every pixel of both cameras.
+
+    The sources' border pixels, rotated into the rectified frame and projected with ``K``:
+    the columns of both views together, from the leftmost (at ``-column_shift``) to the
+    rightmost, and never fewer than the sensor's own.
+    """
+    H, W = shape
+    edge = np.concatenate([np.stack([np.arange(H), np.zeros(H)], -1), np.stack([np.arange(H), np.full(H, W - 1)], -1),
+                           np.stack([np.zeros(W), np.arange(W)], -1), np.stack([np.full(W, H - 1), np.arange(W)], -1)])
+    xy = np.ascontiguousarray(edge[:, ::-1].reshape(-1, 1, 2))
+    cols = np.concatenate([cv2.undistortPoints(xy, K, None, R=R, P=K).reshape(-1, 2)[:, 0] for R in rotations])
+    shift = max(0, int(np.ceil(-cols.min() - 1e-9)))
+    width = max(W - 1, int(np.ceil(cols.max() + shift - 1e-9))) + 1
+    return shift, width
 
 
 def _check_rectification(rect) -> Rectification:
@@ -236,8 +284,8 @@ def rectify_pair(left, right, rect: Rectification) -> tuple[np.ndarray, np.ndarr
 
     Returns
     -------
-    left_rect, right_rect : (H, W) uint8 ndarray
-        Grey 0 where :attr:`Rectification.valid_left` / ``valid_right`` is False.
+    left_rect, right_rect : (H, W_rect) uint8 ndarray
+        Of the rectification's :attr:`~Rectification.shape`; grey 0 where :attr:`Rectification.valid_left` / ``valid_right`` is False.
 
     Raises
     ------
@@ -249,7 +297,7 @@ def rectify_pair(left, right, rect: Rectification) -> tuple[np.ndarray, np.ndarr
     rect = _check_rectification(rect)
     out = []
     for name, image in (("left", left), ("right", right)):
-        image = _check_image(name, image, rect.shape)
+        image = _check_image(name, image, rect.source_shape)
         _, maps, valid = rect.side(name)
         warped = cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                            borderValue=0)
@@ -279,9 +327,10 @@ def rectify_pixels(pixels, rect: Rectification, side: str) -> np.ndarray:
     if pixels.shape[-1:] != (2,):
         raise ValueError(f"pixels must be (..., 2) positions (row, col), got shape {pixels.shape}")
     cam2rect, _, _ = rect.side(side)
-    K = rect.camera_matrix
+    K = rect.source_camera_matrix
     xy = np.ascontiguousarray(pixels[..., ::-1].reshape(-1, 1, 2))
-    moved = cv2.undistortPoints(xy, K, None, R=cam2rect[:3, :3], P=K).reshape(pixels.shape)[..., ::-1]
+    moved = cv2.undistortPoints(xy, K, None, R=cam2rect[:3, :3], P=rect.camera_matrix)
+    moved = moved.reshape(pixels.shape)[..., ::-1]
     # the rotated ray's depth: undistortPoints divides by it whatever its sign
     rays = np.stack([(pixels[..., 1] - K[0, 2]) / K[0, 0], (pixels[..., 0] - K[1, 2]) / K[1, 1],
                      np.ones(pixels.shape[:-1])], axis=-1)
@@ -302,12 +351,12 @@ def to_rectified(values, rect: Rectification, side: str = "left") -> np.ndarray:
 
     Returns
     -------
-    (H, W) float ndarray
+    (H, W_rect) float ndarray
         Each rectified pixel takes the value of the source pixel nearest its source
         position; NaN where the rectified pixel is invalid (:attr:`Rectification.valid_left`).
     """
     rect = _check_rectification(rect)
-    values = _check_image("values", values, rect.shape).astype(np.float32)
+    values = _check_image("values", values, rect.source_shape).astype(np.float32)
     _, maps, valid = rect.side(side)
     warped = cv2.remap(values, maps[..., 0], maps[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                        borderValue=float("nan"))
@@ -388,7 +437,7 @@ def rectified_cell_disparity(depth_m, rect: Rectification) -> np.ndarray:
     depth = np.asarray(depth_m, float)
     if depth.ndim != 2:
         raise ValueError(f"depth_m must be an (n, m) grid of seed depths (m), got shape {depth.shape}")
-    (H, W), (n, m) = rect.shape, depth.shape
+    (H, W), (n, m) = rect.source_shape, depth.shape
     rows = (np.arange(n) + 0.5) * H / n - 0.5
     cols = (np.arange(m) + 0.5) * W / m - 0.5
     rays = pixel_directions(rect.zoom_m, rows[:, None], cols[None, :])   # z component 1: depth scale
@@ -411,7 +460,7 @@ def matchable(prior, rect: Rectification, *, margin: int = MATCH_MARGIN_PX) -> n
 
     Parameters
     ----------
-    prior : (H, W) float array_like, px
+    prior : (H, W_rect) float array_like, px
         Seed disparity per rectified left pixel (NaN where none).
     rect : Rectification
     margin : int, px
@@ -419,7 +468,7 @@ def matchable(prior, rect: Rectification, *, margin: int = MATCH_MARGIN_PX) -> n
 
     Returns
     -------
-    (H, W) bool ndarray
+    (H, W_rect) bool ndarray
         The pixel is valid and ``margin`` px inside the valid region of the rectified
         left image, and its right pixel at the rounded prior, ``(row, col - prior)``,
         is so in the rectified right image.
@@ -439,7 +488,7 @@ def matchable(prior, rect: Rectification, *, margin: int = MATCH_MARGIN_PX) -> n
 
 
 def drop_unseen_matches(disparity, rect: Rectification, *, margin: int = MATCH_MARGIN_PX) -> np.ndarray:
-    """The matches whose right pixel is a real pixel of the right camera, (H, W) bool.
+    """The matches whose right pixel is a real pixel of the right camera, (H, W_rect) bool.
 
     A left pixel ``(r, c)`` of disparity ``d`` matches the right pixel ``(r, c - d)``;
     it is kept only when both whole pixels bracketing ``c - d`` are ``margin`` px inside
@@ -447,14 +496,14 @@ def drop_unseen_matches(disparity, rect: Rectification, *, margin: int = MATCH_M
 
     Parameters
     ----------
-    disparity : (H, W) float array_like, px
+    disparity : (H, W_rect) float array_like, px
         NaN where there is no match.
     rect : Rectification
     margin : int, px
 
     Returns
     -------
-    keep : (H, W) bool ndarray
+    keep : (H, W_rect) bool ndarray
     """
     rect = _check_rectification(rect)
     d = _check_image("disparity", disparity, rect.shape).astype(float)
@@ -475,16 +524,16 @@ def rectified_points(disparity, rect: Rectification) -> tuple[np.ndarray, np.nda
 
     Parameters
     ----------
-    disparity : (H, W) float array_like, px
+    disparity : (H, W_rect) float array_like, px
         NaN or <= 0 where there is no point.
     rect : Rectification
 
     Returns
     -------
-    P_rect_left : (H, W, 3) float ndarray, m
+    P_rect_left : (H, W_rect, 3) float ndarray, m
         ``Z = f B / d`` along the rectified left axis
         (:func:`vsrlib.observer.cues.matching.triangulate.disparity_to_points`).
-    P_home : (H, W, 3) float ndarray, m
+    P_home : (H, W_rect, 3) float ndarray, m
         The same points moved by ``rect_left2home``.
     """
     rect = _check_rectification(rect)
