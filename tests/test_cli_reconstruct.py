@@ -151,16 +151,25 @@ def test_retry_after_failure_reaches_the_loop(tmp_path, monkeypatch):
     assert seen[2].failed_radius == seen[1].failed_radius and seen[2].failed_causes == "registration"
 
 
-def test_home_visibility_reaches_the_loop_and_needs_the_parallel_pair(tmp_path, monkeypatch, capsys):
+def test_home_visibility_and_the_stereo_pair_reach_the_loop(tmp_path, monkeypatch, capsys):
     """--home-visibility gives the loop the fine focus lattice and the home-visibility merge filter
-    (the sweep's visibility = home); without it neither; with --verged it is an error (exit 2)."""
+    (the sweep's visibility = home); without it neither; with --verged the filter but no lattice (it is
+    measured on the parallel pair only); --verged-near the verged pair at a near fixation only (the
+    sweep's stereo = verged_near); --verged with --verged-near is an error (exit 2)."""
     from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
+    from vsrlib.observer.estimate.stereo import NEAR_OVERLAP
 
-    seen = _loop_options(monkeypatch, tmp_path, [], ["--home-visibility"])
+    seen = _loop_options(monkeypatch, tmp_path, [], ["--home-visibility"], ["--home-visibility", "--verged"],
+                         ["--verged-near"])
     assert "fine_grid" not in seen[0]["stereo_options"] and not seen[0]["merge_filter"].home_visibility
     assert seen[1]["stereo_options"]["fine_grid"] == FINE_GRID and seen[1]["merge_filter"].home_visibility
-    assert cli.main(["--out", str(tmp_path / "run"), "--home-visibility", "--verged"]) == 2
-    assert "--home-visibility needs the parallel pair" in capsys.readouterr().err
+    assert "fine_grid" not in seen[2]["stereo_options"] and seen[2]["merge_filter"].home_visibility
+    assert seen[2]["stereo_options"]["vergence_reset"] is False
+    assert seen[3]["stereo_options"] == {"vergence_reset": True, "continuation": 0,
+                                         "verge_below_overlap": NEAR_OVERLAP}
+    assert "verge_below_overlap" not in seen[0]["stereo_options"]
+    assert cli.main(["--out", str(tmp_path / "run"), "--verged", "--verged-near"]) == 2
+    assert "--verged and --verged-near" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 

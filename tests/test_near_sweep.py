@@ -77,3 +77,32 @@ def test_the_sweeps_near_parameter(tmp_path):
     assert task["near"] == "none"
     old = {k: v for k, v in task.items() if k != "near"}
     assert sc.task_id(task, {}) == sc.task_id(old, {}) != sc.task_id({**task, "near": "stereo"}, {})
+
+
+def _verged_table():
+    """near_objects, all near = stereo: verged_near gains 0.15 and 0.05 (visibility none) and 0.20 (home) of
+    coverage; a verged_near row at near = none (no partner of this comparison); a reset row without its partner."""
+    rows = [(0, "none", "reset", 0.47, 0.005), (0, "none", "verged_near", 0.62, 0.001),
+            (1, "none", "reset", 0.45, 0.004), (1, "none", "verged_near", 0.50, 0.002),
+            (0, "home", "reset", 0.41, 0.0003), (0, "home", "verged_near", 0.61, 0.0008),
+            (2, "none", "reset", 0.44, 0.004)]
+    table = [{**_row(seed, visibility, "stereo", coverage, gross, 1000, 12), "stereo": stereo}
+             for seed, visibility, stereo, coverage, gross in rows]
+    table.append({**_row(3, "none", "none", 0.3, 0.0, 900, 9), "stereo": "verged_near"})
+    table.append({**_row(3, "none", "stereo", 0.9, 0.0, 900, 12), "stereo": "reset"})
+    return pd.DataFrame(table)
+
+
+def test_the_verged_comparison_pairs_the_pairs_at_near_stereo():
+    rows = ev.near_rows(_verged_table(), fixations=12, compare="verged")
+    assert list(zip(rows["visibility"], rows["seed"])) == [("none", 0), ("none", 1), ("home", 0)]
+    assert rows.iloc[0].coverage_reset == 0.47 and rows.iloc[0].coverage_verged_near == 0.62
+    summary = ev.near_summary(rows, compare="verged")
+    assert set(summary["stereo"]) == {"reset", "verged_near"}
+    metrics = ev.near_metrics(summary, compare="verged")
+    assert metrics["none_coverage_gain_min"] == pytest.approx(0.10)        # medians 0.56 against 0.46
+    assert metrics["home_coverage_gain_min"] == pytest.approx(0.20)
+    assert metrics["home_max_scene_median_gross"] == pytest.approx(0.0008)
+    assert metrics["by_scene"]["none"]["near_objects"]["verged_near"]["seeds"] == 2
+    with pytest.raises(ValueError, match=r"compare must be one of \['near', 'verged'\]"):
+        ev.near_rows(_verged_table(), fixations=12, compare="crossed")

@@ -132,6 +132,17 @@ near = "stereo"
 
 [[grid]]
 stage = "reconstruct"
+scene = "{root}/scenes/lab.toml"
+seed = 0
+mode = "full_grid"
+fixations = 2
+continuation = "planes"
+after_failure = "retry_registration"
+near = "stereo"
+stereo = "verged_near"
+
+[[grid]]
+stage = "reconstruct"
 scene = "{no_barrel}"
 seed = 0
 mode = ["paper", "full_grid"]
@@ -518,13 +529,14 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 21 reconstructions (one verged, one with
-    # image-structure targets, one joint, ten full-grid with surface continuation, four of them with
-    # visibility = home, two with monocular views (105 and 35 mm) and two with near = stereo, which the
+    # every row of the table was read, none failed: 6 focus tasks, 22 reconstructions (one verged, one with
+    # image-structure targets, one joint, eleven full-grid with surface continuation, four of them with
+    # visibility = home, two with monocular views (105 and 35 mm), three with near = stereo and one of those
+    # with stereo = verged_near, which the
     # summaries of the paper's loop leave out: lab paper and full grid still have 2 seeds each), two
     # ablations (both scans)
-    assert m["rows_read"] == len(raw) == 29 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 21, "ablation": 2}
+    assert m["rows_read"] == len(raw) == 30 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 22, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -643,10 +655,18 @@ def _check_near(m, raw, out):
         assert lab["stereo"]["coverage"] == lab["none"]["coverage"] > 0.1
         assert lab["stereo"]["frames_change"] == 0
     assert m["near"]["home_coverage_gain_min"] == 0.0
-    stereo = raw[(raw["stage"] == "reconstruct") & (raw["near"] == "stereo")]
+    stereo = raw[(raw["stage"] == "reconstruct") & (raw["near"] == "stereo") & (raw["stereo"] == "reset")]
     assert len(stereo) == 2 and set(stereo["visibility"]) == {"none", "home"}
     table = pd.read_csv(out / "near_summary.csv")
     assert set(table["near"]) == {"none", "stereo"} and (out / "near_fixation.png").is_file()
+    # the lab's fixations are all farther than 1.48 m, where the reset pair shares more than half its
+    # columns: stereo = verged_near keeps the reset pair, and the run is the same
+    lab = m["near_verged"]["by_scene"]["none"]["lab"]
+    assert lab["verged_near"]["seeds"] == lab["reset"]["seeds"] == 1
+    assert lab["verged_near"]["coverage"] == lab["reset"]["coverage"] and lab["verged_near"]["frames_change"] == 0
+    assert m["near_verged"]["home_scenes"] == 0 and m["near_verged"]["home_coverage_gain_min"] is None
+    assert set(pd.read_csv(out / "near_verged_summary.csv")["stereo"]) == {"reset", "verged_near"}
+    assert (out / "near_verged.png").is_file()
 
 
 def _check_monocular(m, raw, out):

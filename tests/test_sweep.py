@@ -73,7 +73,7 @@ def test_grid_expands_to_the_product_with_stage_defaults(tmp_path):
     ('[[grid]]\nstage = "focus"\nnoise_sigma = "loud"\n', r"noise_sigma must be a number of grey levels"),
     ('[[grid]]\nstage = "reconstruct"\nscene = "no/such/scene.toml"\n', r"cannot read the scene file 'no/such"),
     ('[[grid]]\nstage = "reconstruct"\nmode = "stereo"\n', r"mode must be one of \['paper', 'full_grid'\]"),
-    ('[[grid]]\nstage = "reconstruct"\nstereo = "crossed"\n', r"stereo must be one of \['reset', 'verged'\]"),
+    ('[[grid]]\nstage = "reconstruct"\nstereo = "crossed"\n', r"stereo must be one of \['reset', 'verged', 'verged_near'\]"),
     ('[[grid]]\nstage = "focus"\nstereo = "verged"\n', r"stage 'focus' takes .* not \['stereo'\]"),
     ('[[grid]]\nstage = "reconstruct"\ntargets = "texture"\n', r"targets must be one of \['geometry', 'image'\]"),
     ('[[grid]]\nstage = "reconstruct"\nestimation = 1\n', r"estimation must be one of \['two_step', 'joint'\]"),

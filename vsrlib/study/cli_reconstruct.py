@@ -216,6 +216,11 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verged", action="store_true",
                    help="stereo on the verged pair the fixation registered (the paper's future work, Section "
                         "6.2) instead of the pair at zero vergence")
+    p.add_argument("--verged-near", action="store_true",
+                   help="stereo on the verged pair only at a near fixation, where the pair at zero vergence "
+                        "would share less than half its columns at the fixation depth (nearer than 1.48 m at "
+                        "17.5 mm), and on the pair at zero vergence otherwise (an extension; the sweep's "
+                        "stereo = verged_near)")
     p.add_argument("--joint", action="store_true",
                    help="choose the fixation point and the local surface together by the criterion of Section "
                         "4.2.2 (the paper's future work) instead of fixating, then estimating")
@@ -231,7 +236,8 @@ def _add_loop_variants(p: argparse.ArgumentParser) -> None:
                         "camera sees beside a nearer surface that hides it from home is left out, and a fine "
                         "lattice of focus windows (16 px every 8 px, on the focus grid's own frames) seeds "
                         "stereo on surfaces too thin for the 10 x 10 grid, so that they are seen to hide "
-                        "(an extension; the sweep's visibility = home)")
+                        "(an extension; the sweep's visibility = home; with --verged, no lattice: it is "
+                        "measured on the parallel pair only)")
     p.add_argument("--near-fixation", action="store_true",
                    help="fixate a target nearer than the lenses focus (about 1 m): its left image centre ranged "
                         "by stereo on one pair at 17.5 mm, then registered by vergence there (an extension; the "
@@ -334,8 +340,8 @@ def _check_arguments(args):
     from vsrlib.observer.select.targets import TargetWeights
     from vsrlib.world.scene import SceneError, load_scene
 
-    if args.home_visibility and args.verged:
-        return _fail("--home-visibility needs the parallel pair: it cannot be combined with --verged")
+    if args.verged and args.verged_near:
+        return _fail("--verged and --verged-near are two choices of the stereo pair: give one")
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         return _fail(f"--scene {str(scene_path)!r}: no such scene file")
@@ -402,6 +408,7 @@ def run(args) -> int:
     from vsrlib.observer.estimate.continuation import CONTINUATION_PLANES
     from vsrlib.observer.estimate.merge_filter import MergeFilterOptions
     from vsrlib.observer.estimate.seed_hypotheses import FINE_GRID
+    from vsrlib.observer.estimate.stereo import NEAR_OVERLAP
     from vsrlib.observer.loop import SelectionOptions, reconstruct
     from vsrlib.world.render import VirtualHead
 
@@ -415,7 +422,10 @@ def run(args) -> int:
                       selection=selection,
                       stereo_options={"vergence_reset": not args.verged,
                                       "continuation": CONTINUATION_PLANES if args.continuation else 0,
-                                      **({"fine_grid": FINE_GRID} if args.home_visibility else {})},
+                                      # the fine focus lattice is measured on the parallel pair only
+                                      **({"fine_grid": FINE_GRID} if args.home_visibility and not args.verged
+                                         else {}),
+                                      **({"verge_below_overlap": NEAR_OVERLAP} if args.verged_near else {})},
                       merge_filter=MergeFilterOptions(home_visibility=args.home_visibility),
                       fixation_options={"near_fixation": True} if args.near_fixation else None,
                       estimation="joint" if args.joint else "two_step", fusion=args.fusion,
