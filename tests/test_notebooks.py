@@ -138,6 +138,7 @@ mode = "full_grid"
 fixations = 2
 continuation = "planes"
 after_failure = "retry_registration"
+visibility = ["none", "home"]
 near = "stereo"
 stereo = "verged_near"
 
@@ -529,14 +530,14 @@ def test_08_robustness(quick_results, quick_sweep):
 
     m = metrics_of(quick_results, "08_robustness")
     raw = pd.read_csv(quick_sweep)
-    # every row of the table was read, none failed: 6 focus tasks, 22 reconstructions (one verged, one with
-    # image-structure targets, one joint, eleven full-grid with surface continuation, four of them with
-    # visibility = home, two with monocular views (105 and 35 mm), three with near = stereo and one of those
+    # every row of the table was read, none failed: 6 focus tasks, 23 reconstructions (one verged, one with
+    # image-structure targets, one joint, twelve full-grid with surface continuation, five of them with
+    # visibility = home, two with monocular views (105 and 35 mm), four with near = stereo and two of those
     # with stereo = verged_near, which the
     # summaries of the paper's loop leave out: lab paper and full grid still have 2 seeds each), two
     # ablations (both scans)
-    assert m["rows_read"] == len(raw) == 30 and m["failed_tasks"] == 0
-    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 22, "ablation": 2}
+    assert m["rows_read"] == len(raw) == 31 and m["failed_tasks"] == 0
+    assert m["rows_by_stage"] == {"focus": 6, "reconstruct": 23, "ablation": 2}
     lab, other = m["by_scene"]["lab"], m["by_scene"]["no_barrel"]
     assert lab["paper"]["seeds"] == lab["full_grid"]["seeds"] == 2 and other["paper"]["seeds"] == 1
     # the medians are the table's, recomputed here from the CSV (lab, paper, noise 1)
@@ -661,10 +662,12 @@ def _check_near(m, raw, out):
     assert set(table["near"]) == {"none", "stereo"} and (out / "near_fixation.png").is_file()
     # the lab's fixations are all farther than 1.48 m, where the reset pair shares more than half its
     # columns: stereo = verged_near keeps the reset pair, and the run is the same
-    lab = m["near_verged"]["by_scene"]["none"]["lab"]
-    assert lab["verged_near"]["seeds"] == lab["reset"]["seeds"] == 1
-    assert lab["verged_near"]["coverage"] == lab["reset"]["coverage"] and lab["verged_near"]["frames_change"] == 0
-    assert m["near_verged"]["home_scenes"] == 0 and m["near_verged"]["home_coverage_gain_min"] is None
+    for visibility in ("none", "home"):
+        lab = m["near_verged"]["by_scene"][visibility]["lab"]
+        assert lab["verged_near"]["seeds"] == lab["reset"]["seeds"] == 1
+        assert lab["verged_near"]["coverage"] == lab["reset"]["coverage"] > 0.1
+        assert lab["verged_near"]["frames_change"] == 0
+    assert m["near_verged"]["home_scenes"] == 1 and m["near_verged"]["home_coverage_gain_min"] == 0.0
     assert set(pd.read_csv(out / "near_verged_summary.csv")["stereo"]) == {"reset", "verged_near"}
     assert (out / "near_verged.png").is_file()
 

@@ -62,8 +62,8 @@ the lab's first fixation the rule picks the mixed cell at the barrel's rim and s
 barrel's depth over the wall.
 
 *The points* (:func:`rectified_points`) are triangulated in the rectified left frame
-(``Z = f B / d``, rays through ``K_rect``) and moved to home by ``rect_left2home`` (= ``left_cam2home`` composed
-with ``R1`` transposed).
+(``Z = f B / d``, rays through ``K_rect``) and moved to home by ``rect_left2home``
+(= ``left_cam2home`` composed with ``R1`` transposed).
 
 Frames: ``left``, ``right`` are the physical cameras at the head state; ``rect_left``,
 ``rect_right`` the rectified ones, with the same origins. Transforms are 4 x 4 arrays named
@@ -180,7 +180,7 @@ class Rectification:
         return np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(rows.shape)], axis=-1)
 
     def side(self, side: str) -> tuple:
-        """(cam2rect rotation (4, 4), maps (H, W, 2), valid (H, W)) of one camera."""
+        """(cam2rect rotation (4, 4), maps (H, W_rect, 2), valid (H, W_rect)) of one camera."""
         if check_side(side) == "left":
             return self.left2rect_left, self.maps_left, self.valid_left
         return self.right2rect_right, self.maps_right, self.valid_right
@@ -285,7 +285,8 @@ def rectify_pair(left, right, rect: Rectification) -> tuple[np.ndarray, np.ndarr
     Returns
     -------
     left_rect, right_rect : (H, W_rect) uint8 ndarray
-        Of the rectification's :attr:`~Rectification.shape`; grey 0 where :attr:`Rectification.valid_left` / ``valid_right`` is False.
+        Of the rectification's :attr:`~Rectification.shape`; grey 0 where
+        :attr:`Rectification.valid_left` / ``valid_right`` is False.
 
     Raises
     ------
