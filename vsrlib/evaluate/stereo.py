@@ -139,7 +139,6 @@ def _rectified_truth(ls, gt, rect) -> dict:
     H, W = ls.valid.shape                          # the rectified images: wider than the sensor
     H_src, W_src = rect.source_shape
     f_px = focal_length_px(state.zoom)
-    cx_rect = rect.principal_point[0]
     left2home = np.asarray(ls.left_cam2home, float)
     rows, cols = np.mgrid[0:H, 0:W]
     d_cam = rect.pixel_directions(rows, cols)
@@ -159,7 +158,7 @@ def _rectified_truth(ls, gt, rect) -> dict:
     with np.errstate(invalid="ignore", divide="ignore"):
         col_r = P_right[..., 0] / P_right[..., 2] * f_px + PRINCIPAL_POINT[0]
         row_r = P_right[..., 1] / P_right[..., 2] * f_px + PRINCIPAL_POINT[1]
-        col_rr = P_rect_right[..., 0] / P_rect_right[..., 2] * f_px + cx_rect
+        col_rr = rect.project(P_rect_right)[..., 1]           # the rectified right camera's column
         inside = ((P_right[..., 2] > 0) & (col_r >= -0.5) & (col_r < W_src - 0.5) & (row_r >= -0.5)
                   & (row_r < H_src - 0.5))
         inside &= (P_rect_right[..., 2] > 0) & (col_rr >= -0.5) & (col_rr < W - 0.5)

@@ -134,11 +134,7 @@ class LocalSurface:
         """
         if self.rectification is None:
             return project(P_left, self.state.zoom)
-        P = np.asarray(P_left, float)
-        K = self.rectification.camera_matrix
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
-            return np.stack([P[..., 1] / z * K[1, 1] + K[1, 2], P[..., 0] / z * K[0, 0] + K[0, 2]], axis=-1)
+        return self.rectification.project(P_left)
 
 
 MODES = ("paper", "full_grid", "frontal", "uniform")
@@ -172,18 +168,21 @@ def _default_hypotheses(mode: str) -> tuple:
     return DEFAULT_HYPOTHESES if mode == "full_grid" else ("cell",)
 
 
-def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid, principal_point=PRINCIPAL_POINT):
+def _fixation_in_left(fixation_point_home, left_cam2home, f_px, shape, grid, rect=None):
     """Depth (m) of the fixation point in the left camera, its pixel (row, col) and grid cell.
 
-    The cell is None when the pixel lies off the image. ``principal_point`` (cx, cy), px, is
-    the datasheet's but for a rectified camera (:attr:`Rectification.principal_point`).
+    The cell is None when the pixel lies off the image. With ``rect`` the left camera is the
+    rectified one, whose pixels are projected through its own camera matrix.
     """
     P = check_point3("fixation_point_home", fixation_point_home)
     P_left = transform_points(invert_transform(left_cam2home), P)
     depth = float(P_left[2])
     if depth <= 0:
         raise ValueError(f"fixation_point_home {P.tolist()} lies behind the left camera (depth {depth:.3f} m)")
-    pix = (P_left[1] / depth * f_px + principal_point[1], P_left[0] / depth * f_px + principal_point[0])
+    if rect is None:
+        pix = (P_left[1] / depth * f_px + PRINCIPAL_POINT[1], P_left[0] / depth * f_px + PRINCIPAL_POINT[0])
+    else:
+        pix = rect.project(P_left)
     pix = (float(pix[0]), float(pix[1]))
     cell = grid_cell_of(pix, grid, shape) if 0 <= pix[0] < shape[0] and 0 <= pix[1] < shape[1] else None
     return depth, pix, cell
@@ -729,7 +728,7 @@ def _estimate_verged(device, calibration, *, fixation_point_home, mode, grid, zo
     depth_rect = pixel_rect = None
     if fixation_point_home is not None:
         depth_rect, pixel_rect, _ = _fixation_in_left(fixation_point_home, rect.rect_left2home, f_px, rect.shape, grid,
-                                                      rect.principal_point)
+                                                      rect)
     return LocalSurface(result.disparity, result.valid, P_left, P_home, prior, seeds, grid_left, grid_right,
                         fixation_cell, left, right, rect.rect_left2home, state, device.frames_grabbed - frames0,
                         depth_rect, result, int(match_options["half_width"]), pixel_rect, rect)

@@ -179,6 +179,17 @@ class Rectification:
         K = self.camera_matrix
         return np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(rows.shape)], axis=-1)
 
+    def project(self, P_rect) -> np.ndarray:
+        """Pixels (..., 2), (row, col) px, of points (..., 3), m, of the rectified camera frame.
+
+        Through ``K_rect``; NaN at or behind the camera.
+        """
+        P = np.asarray(P_rect, float)
+        K = self.camera_matrix
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(P[..., 2] > 1e-9, P[..., 2], np.nan)
+            return np.stack([P[..., 1] / z * K[1, 1] + K[1, 2], P[..., 0] / z * K[0, 0] + K[0, 2]], axis=-1)
+
     def side(self, side: str) -> tuple:
         """(cam2rect rotation (4, 4), maps (H, W_rect, 2), valid (H, W_rect)) of one camera."""
         if check_side(side) == "left":
